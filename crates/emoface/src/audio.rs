@@ -1,0 +1,4 @@
+//! Audio input (placeholder: being written).
+use thiserror::Error;
+#[derive(Debug, Error)]
+pub enum AudioError {}

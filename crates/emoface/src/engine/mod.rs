@@ -1,0 +1,1 @@
+//! Engines (placeholder: being written).
