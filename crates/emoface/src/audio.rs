@@ -1,4 +1,0 @@
-//! Audio input (placeholder: being written).
-use thiserror::Error;
-#[derive(Debug, Error)]
-pub enum AudioError {}
