@@ -1,1 +1,220 @@
-fn main() {}
+//! `emoface`: the command-line shell over the emoface library.
+
+mod blink;
+mod post_args;
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
+use emoface::formats::{self, Format};
+use emoface::{Animation, EmotionLevel, EmotionTrack, Rig};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use post_args::PostArgs;
+
+/// Speech in, emotional MetaHuman face animation out.
+///
+/// emoface implements EmoFace (IEEE VR 2024): from a speech clip and an emotion it writes 60 frames a
+/// second of the 174 MetaHuman face-board controller values. Without a model file it uses its built-in
+/// weights-free engine, which reads the mouth from the audio itself and works for any language.
+#[derive(Parser)]
+#[command(
+    name = "emoface",
+    version,
+    propagate_version = true,
+    max_term_width = 100
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Animate a speech clip: `emoface animate speech.wav --emotion happy -o out.txt`.
+    ///
+    /// Reads WAV (8/16/24/32-bit integer or 32-bit float), FLAC, MP3 or Ogg Vorbis at any sample rate,
+    /// mixes to mono and resamples to 16 kHz. Writes T = floor(seconds * 60) frames. The output format
+    /// follows OUT's extension: .txt is the reference EmoFace text format (no header, 174 values a line),
+    /// .csv has a header of control names and a time column, .json holds fps, control names and frames;
+    /// `-o -` writes the reference format to standard output. Then the post-processing of the paper runs:
+    /// Savitzky-Golay smoothing, blinks and gaze (each can be turned off or tuned).
+    Animate(AnimateArgs),
+    /// Apply the post-processing (smoothing, blinks, gaze) to an existing animation file.
+    ///
+    /// Reads and writes any of the formats (.txt, .csv, .json; `-o -` for the reference format on
+    /// standard output), e.g. `emoface post raw.txt --no-gaze -o final.csv`.
+    Post(PostCommandArgs),
+    /// Measure blink behaviour from face landmarks and fit the blink controller's distribution.
+    #[command(subcommand)]
+    Blink(blink::BlinkCommand),
+    /// List the 174 controls in column order with their region and range.
+    Controls,
+}
+
+#[derive(Args)]
+struct AnimateArgs {
+    /// Speech clip (WAV, FLAC, MP3 or Ogg Vorbis).
+    audio: PathBuf,
+    /// Emotion for the whole clip: angry, disgust, fear, happy, neutral, sad, surprise, or an id 0-6,
+    /// optionally with an intensity from 0 to 1: `happy:0.6`.
+    #[arg(
+        short,
+        long,
+        default_value = "neutral",
+        conflicts_with = "emotion_timeline"
+    )]
+    emotion: String,
+    /// Emotion changes over time: `time:emotion[:intensity]` keys, e.g. `0:neutral,1.5:happy:0.8,4:sad`.
+    /// Each change fades in over --transition seconds from its key's time.
+    #[arg(long, value_name = "KEYS")]
+    emotion_timeline: Option<String>,
+    /// Length of the fade between timeline keys, in seconds.
+    #[arg(long, default_value_t = emoface::emotion::DEFAULT_TRANSITION_S, value_name = "SECONDS")]
+    transition: f64,
+    /// Output file (.txt, .csv, .json), or - for the reference format on standard output.
+    #[arg(short, long, value_name = "OUT")]
+    output: PathBuf,
+    /// Frames the mouth moves ahead of the sound (weights-free engine).
+    #[arg(long, default_value_t = AcousticSettings::default().lead_frames, value_name = "FRAMES")]
+    lead_frames: usize,
+    /// Scale of speech motion (weights-free engine); 1 is as designed.
+    #[arg(long, default_value_t = AcousticSettings::default().mouth_gain, value_name = "GAIN")]
+    mouth_gain: f32,
+    #[command(flatten)]
+    post: PostArgs,
+}
+
+#[derive(Args)]
+struct PostCommandArgs {
+    /// Animation file to process (.txt, .csv or .json).
+    input: PathBuf,
+    /// Output file (.txt, .csv, .json), or - for the reference format on standard output.
+    #[arg(short, long, value_name = "OUT")]
+    output: PathBuf,
+    #[command(flatten)]
+    post: PostArgs,
+}
+
+/// Clips at least this long get a progress bar.
+const PROGRESS_MIN_S: f64 = 20.0;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Animate(args) => animate(args),
+        Command::Post(args) => post(args),
+        Command::Blink(cmd) => blink::run(cmd),
+        Command::Controls => controls(),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line(&e));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The error and its causes on one line, leaving out causes that a message already quotes.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !line.contains(&text) {
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(&text);
+        }
+    }
+    line
+}
+
+/// The output format, checked before any work so that a bad name fails fast.
+fn output_format(path: &Path) -> Result<Format> {
+    if path == Path::new("-") {
+        return Ok(Format::Reference);
+    }
+    Ok(Format::from_path(path)?)
+}
+
+fn write_output(anim: &Animation, path: &Path, format: Format) -> Result<()> {
+    if path == Path::new("-") {
+        let mut out = std::io::stdout().lock();
+        out.write_all(formats::to_string(anim, format).as_bytes())
+            .and_then(|()| out.flush())
+            .context("cannot write to standard output")?;
+    } else {
+        formats::write_file(anim, path, format)?;
+    }
+    Ok(())
+}
+
+fn emotion_track(args: &AnimateArgs) -> Result<EmotionTrack> {
+    let track = match &args.emotion_timeline {
+        Some(keys) => EmotionTrack::parse_timeline(keys)?,
+        None => EmotionTrack::constant(args.emotion.parse::<EmotionLevel>()?),
+    };
+    Ok(track.with_transition(args.transition)?)
+}
+
+fn animate(args: AnimateArgs) -> Result<()> {
+    let format = output_format(&args.output)?;
+    let emotion = emotion_track(&args)?;
+    let post = args.post.settings()?;
+    let engine = AcousticEngine::new(AcousticSettings {
+        lead_frames: args.lead_frames,
+        mouth_gain: args.mouth_gain,
+    })?;
+    let speech = emoface::audio::load(&args.audio)?;
+
+    let bar = (speech.duration_s() >= PROGRESS_MIN_S).then(|| {
+        let bar = ProgressBar::new(speech.frame_count() as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames ({eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_message(format!("animating {:.0} s", speech.duration_s()));
+        bar
+    });
+    let mut report = |done: usize, _total: usize| {
+        if let Some(bar) = &bar {
+            bar.set_position(done as u64);
+        }
+    };
+    let mut anim = engine.animate_with_progress(&speech, &emotion, &mut report)?;
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    emoface::post::apply(&mut anim, &post)?;
+    write_output(&anim, &args.output, format)
+}
+
+fn post(args: PostCommandArgs) -> Result<()> {
+    let format = output_format(&args.output)?;
+    let settings = args.post.settings()?;
+    let mut anim = formats::read_file(&args.input)?;
+    emoface::post::apply(&mut anim, &settings)?;
+    write_output(&anim, &args.output, format)
+}
+
+fn controls() -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    for c in Rig::metahuman().controls() {
+        writeln!(
+            out,
+            "{:3}  {:<48} {:<5} {:>4}..{}",
+            c.index,
+            c.name,
+            c.region.name(),
+            c.min,
+            c.max
+        )?;
+    }
+    Ok(())
+}

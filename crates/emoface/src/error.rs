@@ -1,7 +1,5 @@
 //! The library's error type: one variant per stage of the pipeline.
 
-use std::path::PathBuf;
-
 use thiserror::Error;
 
 /// Anything that can go wrong between an audio file and a written animation.
@@ -12,15 +10,11 @@ pub enum Error {
     #[error(transparent)]
     Emotion(#[from] crate::emotion::EmotionError),
     #[error(transparent)]
+    Engine(#[from] crate::engine::EngineError),
+    #[error(transparent)]
     Format(#[from] crate::formats::FormatError),
     #[error(transparent)]
     Post(#[from] crate::post::PostError),
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
 }
 
 /// Result with the library's [`Error`].

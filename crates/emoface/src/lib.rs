@@ -12,6 +12,7 @@
 
 pub mod animation;
 pub mod audio;
+pub mod blink_stats;
 pub mod emotion;
 pub mod engine;
 pub mod error;
