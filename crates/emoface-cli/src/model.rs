@@ -1,0 +1,160 @@
+//! The neural engine's flags and commands: `animate --model`, `convert`, `inspect`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use emoface::engine::Engine;
+use emoface_neural::checkpoint::{self, Source, Weights};
+use emoface_neural::engine::DEFAULT_OVERLAP_S;
+use emoface_neural::{EmoFace, Form, LongAudio, NeuralEngine};
+
+/// `animate` flags that select and tune the neural engine.
+#[derive(Args)]
+pub struct ModelArgs {
+    /// EmoFace checkpoint (.pth from the reference code, or .safetensors from `emoface convert`):
+    /// runs the neural network instead of the weights-free engine.
+    #[arg(long, value_name = "MODEL")]
+    model: Option<PathBuf>,
+    /// Run the whole clip in one pass however long it is (default: whole clip up to 60 s, windows
+    /// beyond).
+    #[arg(long, requires = "model", conflicts_with = "window_s")]
+    exact: bool,
+    /// Run in overlapping windows of this many seconds, cross-faded (default for clips over 60 s: 20).
+    #[arg(long, requires = "model", value_name = "SECONDS")]
+    window_s: Option<f64>,
+    /// Overlap of consecutive windows, in seconds.
+    #[arg(long, requires = "window_s", default_value_t = DEFAULT_OVERLAP_S, value_name = "SECONDS")]
+    overlap_s: f64,
+}
+
+/// The neural engine when `--model` is given.
+pub fn engine(args: &ModelArgs) -> Result<Option<Box<dyn Engine>>> {
+    let Some(path) = &args.model else {
+        return Ok(None);
+    };
+    let weights = load(path)?;
+    let model = EmoFace::from_weights(&weights).with_context(|| format!("{}", path.display()))?;
+    let long = match (args.exact, args.window_s) {
+        (true, _) => LongAudio::Exact,
+        (false, Some(window_s)) => LongAudio::Windowed {
+            window_s,
+            overlap_s: args.overlap_s,
+        },
+        (false, None) => LongAudio::Auto,
+    };
+    Ok(Some(Box::new(NeuralEngine::new(model, long)?)))
+}
+
+fn load(path: &Path) -> Result<Weights> {
+    let weights = checkpoint::load(path)?;
+    if let Source::Pth {
+        nested_key: Some(key),
+    } = &weights.source
+    {
+        eprintln!(
+            "note: {}: state_dict read from the key {key:?}",
+            path.display()
+        );
+    }
+    Ok(weights)
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum FormArg {
+    Reference,
+    Intended,
+}
+
+#[derive(Args)]
+pub struct ConvertArgs {
+    /// Checkpoint to read (.pth or .safetensors).
+    input: PathBuf,
+    /// safetensors file to write, with the model's form and sizes in its metadata.
+    output: PathBuf,
+    /// Record this form instead of the input's (a reference checkpoint means `reference`).
+    #[arg(long, value_enum)]
+    form: Option<FormArg>,
+}
+
+/// `emoface convert IN OUT.safetensors`: check the model, then write it with its config.
+pub fn convert(args: ConvertArgs) -> Result<()> {
+    if args.output.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+        bail!(
+            "{}: the output must be a .safetensors file",
+            args.output.display()
+        );
+    }
+    let weights = load(&args.input)?;
+    let mut config = EmoFace::from_weights(&weights)
+        .with_context(|| format!("{}", args.input.display()))?
+        .config()
+        .clone();
+    if let Some(form) = args.form {
+        config.form = match form {
+            FormArg::Reference => Form::Reference,
+            FormArg::Intended => Form::Intended,
+        };
+    }
+    checkpoint::save_safetensors(&weights.tensors(), &config, &args.output)?;
+    eprintln!(
+        "wrote {} ({} form, {} parameters)",
+        args.output.display(),
+        config.form.name(),
+        weights.parameter_count()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct InspectArgs {
+    /// Checkpoint (.pth or .safetensors).
+    model: PathBuf,
+}
+
+/// `emoface inspect MODEL`: format, form, sizes, parameter count.
+pub fn inspect(args: InspectArgs) -> Result<()> {
+    let weights = load(&args.model)?;
+    let model =
+        EmoFace::from_weights(&weights).with_context(|| format!("{}", args.model.display()))?;
+    let c = model.config();
+    let a = &c.audio;
+    let format = match &weights.source {
+        Source::Pth { nested_key: None } => "PyTorch state_dict (.pth)".to_string(),
+        Source::Pth {
+            nested_key: Some(k),
+        } => format!("PyTorch state_dict under key {k:?} (.pth)"),
+        Source::Safetensors => "safetensors".to_string(),
+    };
+    let sizes_from = if weights.config.is_some() {
+        "metadata"
+    } else {
+        "tensor shapes (heads = width / 64)"
+    };
+    println!("file        {}", args.model.display());
+    println!("format      {format}");
+    if weights.legacy_weight_norm {
+        println!("weight norm weight_g / weight_v (older transformers)");
+    }
+    println!("form        {} (sizes from {sizes_from})", c.form.name());
+    println!(
+        "wav2vec 2.0 conv {:?} kernels {:?} strides {:?}; {} layers, width {}, {} heads, FFN {}; \
+         positional conv kernel {} groups {}",
+        a.conv_dim,
+        a.conv_kernel,
+        a.conv_stride,
+        a.num_hidden_layers,
+        a.hidden_size,
+        a.num_attention_heads,
+        a.intermediate_size,
+        a.num_conv_pos_embeddings,
+        a.num_conv_pos_embedding_groups
+    );
+    println!("emotion     embedding {} -> {}", c.emotion_dim, c.d_model);
+    println!(
+        "Audio2Rig   {} layers, width {}, {} heads, FFN {}",
+        c.layers, c.d_model, c.heads, c.ffn_dim
+    );
+    println!("parameters  {}", weights.parameter_count());
+    Ok(())
+}

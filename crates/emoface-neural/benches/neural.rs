@@ -1,0 +1,183 @@
+//! This engine against PyTorch eager on the same base-size random model, 2 threads.
+//!
+//! ```sh
+//! python scripts/make_neural_fixtures.py --base /tmp/emoface_base      # base.pth, once
+//! RAYON_NUM_THREADS=2 cargo bench -p emoface-neural --bench neural -- /tmp/emoface_base/base.pth [SECONDS...]
+//! ```
+//!
+//! Each length runs in a fresh process on each side (this binary with `--one`, and
+//! scripts/bench_neural_torch.py), so that peak memory is that length's. GFLOP/s count the
+//! multiply-adds each side performs (torch also computes the Audio2Rig query and key projections,
+//! which the reference form never needs) against the f32 matmul peak each side measures here.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Instant;
+
+use emoface_neural::{EmoFace, EmoFaceConfig};
+
+type Error = Box<dyn std::error::Error>;
+
+fn main() -> Result<(), Error> {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    if args.first().map(String::as_str) == Some("--one") {
+        return one(&args[1], args[2].parse()?);
+    }
+    let Some(model) = args.first() else {
+        return Err("usage: neural MODEL.pth [SECONDS...]".into());
+    };
+    let lengths: Vec<f64> = if args.len() > 1 {
+        args[1..]
+            .iter()
+            .map(|s| s.parse())
+            .collect::<Result<_, _>>()?
+    } else {
+        vec![1.0, 4.0, 10.0, 30.0, 60.0]
+    };
+    let config = EmoFace::load(Path::new(model))?.config().clone();
+    let rust_peak = matmul_peak()?;
+    let torch_peak = torch(model, 1.0, true)
+        .ok()
+        .and_then(|j| j["matmul_gflops"].as_f64());
+    println!(
+        "matmul peak (2048^3 f32): candle {rust_peak:.0} GFLOP/s, torch {}",
+        torch_peak.map_or("n/a".into(), |p| format!("{p:.0} GFLOP/s"))
+    );
+    println!(
+        "{:>6} | {:>9} {:>7} {:>9} | {:>9} {:>7} {:>9} | {:>6}",
+        "audio", "rust", "GFLOP/s", "peak MB", "torch", "GFLOP/s", "peak MB", "torch/rust"
+    );
+    for s in lengths {
+        let exe = std::env::current_exe()?;
+        let out = Command::new(exe)
+            .args(["--one", model, &s.to_string()])
+            .output()?;
+        let r: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| {
+            format!(
+                "rust run failed: {e}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        })?;
+        let rt = r["time_s"].as_f64().unwrap_or(f64::NAN);
+        let (rf, tf) = flops(&config, s);
+        let t = torch(model, s, false).ok();
+        let tt = t
+            .as_ref()
+            .and_then(|j| j["time_s"].as_f64())
+            .unwrap_or(f64::NAN);
+        let tm = t
+            .as_ref()
+            .and_then(|j| j["peak_rss_mb"].as_f64())
+            .unwrap_or(f64::NAN);
+        println!(
+            "{:>5}s | {:>8.3}s {:>7.0} {:>9.0} | {:>8.3}s {:>7.0} {:>9.0} | {:>6.2}x",
+            s,
+            rt,
+            rf / rt / 1e9,
+            r["peak_rss_mb"].as_f64().unwrap_or(f64::NAN),
+            tt,
+            tf / tt / 1e9,
+            tm,
+            tt / rt
+        );
+    }
+    Ok(())
+}
+
+/// One length in this process: best of a few runs, then the process's peak RSS.
+fn one(model: &str, seconds: f64) -> Result<(), Error> {
+    let model = EmoFace::load(Path::new(model))?;
+    let n = (seconds * 16_000.0) as usize;
+    let samples: Vec<f32> = (0..n)
+        .map(|i| ((i as f32) * 0.013).sin() + 0.3 * ((i as f32) * 0.0007).cos())
+        .collect();
+    let x = emoface::audio::normalise(&samples);
+    let weights = vec![
+        emoface::EmotionLevel::full(emoface::Emotion::Sad).weights();
+        emoface::audio::frame_count(n)
+    ];
+    let runs = if seconds <= 10.0 { 3 } else { 1 };
+    let mut best = f64::INFINITY;
+    for _ in 0..runs {
+        let t0 = Instant::now();
+        model.forward(&x, &weights)?;
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    println!(
+        "{}",
+        serde_json::json!({"time_s": best, "peak_rss_mb": peak_rss_mb()})
+    );
+    Ok(())
+}
+
+fn torch(model: &str, seconds: f64, peak: bool) -> Result<serde_json::Value, Error> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/bench_neural_torch.py");
+    let mut cmd = Command::new("python3");
+    cmd.arg(script)
+        .args([model, &seconds.to_string(), "--threads", "2"]);
+    if peak {
+        cmd.arg("--peak");
+    }
+    let out = cmd.output()?;
+    Ok(serde_json::from_slice(&out.stdout)?)
+}
+
+fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn matmul_peak() -> Result<f64, Error> {
+    let dev = candle_core::Device::Cpu;
+    let a = candle_core::Tensor::randn(0f32, 1.0, (2048, 2048), &dev)?;
+    let b = candle_core::Tensor::randn(0f32, 1.0, (2048, 2048), &dev)?;
+    a.matmul(&b)?;
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        a.matmul(&b)?;
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    Ok(2.0 * 2048f64.powi(3) / best / 1e9)
+}
+
+/// FLOPs (2 per multiply-add) of one forward: (this engine, torch).
+fn flops(c: &EmoFaceConfig, seconds: f64) -> (f64, f64) {
+    let a = &c.audio;
+    let n = seconds * 16_000.0;
+    let t = (n * 60.0 / 16_000.0).floor();
+    let mut f = 0.0;
+    let (mut len, mut c_in) = (n, 1.0);
+    for ((&dim, &k), &s) in a.conv_dim.iter().zip(&a.conv_kernel).zip(&a.conv_stride) {
+        len = ((len - k as f64) / s as f64).floor() + 1.0;
+        f += 2.0 * len * dim as f64 * c_in * k as f64;
+        c_in = dim as f64;
+    }
+    let h = a.hidden_size as f64;
+    f += 2.0 * t * c_in * h;
+    f += 2.0
+        * t
+        * h
+        * (h / a.num_conv_pos_embedding_groups as f64)
+        * a.num_conv_pos_embeddings as f64;
+    let per_layer =
+        2.0 * t * (4.0 * h * h + 2.0 * h * a.intermediate_size as f64) + 4.0 * t * t * h;
+    f += a.num_hidden_layers as f64 * per_layer;
+    let d = c.d_model as f64;
+    f += 2.0 * t * (h * d + d * 174.0);
+    let ffn = 2.0 * t * 2.0 * d * c.ffn_dim as f64;
+    let rust = f + c.layers as f64 * (ffn + 2.0 * t * 2.0 * d * d);
+    let torch = f + c.layers as f64 * (ffn + 2.0 * t * 4.0 * d * d);
+    (rust, torch)
+}

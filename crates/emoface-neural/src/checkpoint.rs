@@ -1,0 +1,569 @@
+//! Reading and writing checkpoints.
+//!
+//! - Reference `.pth`: the torch zip format, read by candle's pickle reader (an interpreter that
+//!   builds objects and executes nothing). A state_dict nested under one key (`{"model": ...}`) is
+//!   found and reported, because candle would otherwise read it as zero tensors.
+//! - The positional conv's weight norm in either layout: `weight_g`/`weight_v` (older transformers)
+//!   or `parametrizations.weight.original0/1` (newer). [`Weights`] folds both into `weight`.
+//! - safetensors, memory-mapped, with this project's config in the metadata ([`save_safetensors`]).
+//! - A Hugging Face wav2vec 2.0 directory (`model.safetensors` or `pytorch_model.bin` plus
+//!   `config.json`), by path or hub id (looked up in the local hub cache).
+//!
+//! Every tensor is checked: [`Weights::get`] names a missing or mis-shaped tensor, and
+//! [`Weights::finish`] names the ones nothing used.
+
+use std::cell::RefCell;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+
+use crate::NeuralError;
+use crate::config::{EmoFaceConfig, METADATA_CONFIG, Wav2Vec2Config};
+
+/// Keys under which training scripts commonly nest a state_dict.
+const NESTED_KEYS: [&str; 5] = ["state_dict", "model", "model_state_dict", "module", "net"];
+
+/// Where a checkpoint's tensors came from, for reports.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Source {
+    Pth { nested_key: Option<String> },
+    Safetensors,
+}
+
+/// A checkpoint read into memory: f32 tensors by name, plus the config it records (if any).
+pub struct Weights {
+    tensors: HashMap<String, Tensor>,
+    used: RefCell<BTreeSet<String>>,
+    pub source: Source,
+    pub config: Option<EmoFaceConfig>,
+    /// True when the positional conv came in the `weight_g`/`weight_v` layout.
+    pub legacy_weight_norm: bool,
+}
+
+impl Weights {
+    /// Tensors from a map (names verbatim), folding weight-norm pairs.
+    pub fn from_tensors(
+        tensors: HashMap<String, Tensor>,
+        source: Source,
+        config: Option<EmoFaceConfig>,
+    ) -> Result<Self, NeuralError> {
+        let legacy_weight_norm = tensors.keys().any(|k| k.ends_with(".weight_g"));
+        let mut tensors = tensors
+            .into_iter()
+            .map(|(k, t)| {
+                let t = if t.dtype() == DType::F32 {
+                    t
+                } else {
+                    t.to_dtype(DType::F32)?
+                };
+                Ok((k, t))
+            })
+            .collect::<Result<HashMap<_, _>, NeuralError>>()?;
+        fold_weight_norm(&mut tensors)?;
+        Ok(Self {
+            tensors,
+            used: RefCell::new(BTreeSet::new()),
+            source,
+            config,
+            legacy_weight_norm,
+        })
+    }
+
+    /// The shape of a tensor, if present.
+    pub fn shape(&self, name: &str) -> Option<&[usize]> {
+        // The config rule looks at the stored layouts too, before they are folded.
+        self.tensors.get(name).map(|t| t.dims()).or_else(|| {
+            let folded = name
+                .strip_suffix(".weight_v")
+                .or_else(|| name.strip_suffix(".parametrizations.weight.original1"))?;
+            self.tensors
+                .get(&format!("{folded}.weight"))
+                .map(|t| t.dims())
+        })
+    }
+
+    /// How many of `name(0)`, `name(1)`, ... exist in a row.
+    pub fn count_indexed(&self, name: impl Fn(usize) -> String) -> usize {
+        (0..)
+            .take_while(|&i| self.tensors.contains_key(&name(i)))
+            .count()
+    }
+
+    /// A tensor of exactly `shape`, marked as used.
+    pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor, NeuralError> {
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| NeuralError::Missing(name.to_string()))?;
+        if t.dims() != shape {
+            return Err(NeuralError::Shape {
+                name: name.to_string(),
+                expected: format!("{shape:?}"),
+                found: t.dims().to_vec(),
+            });
+        }
+        self.used.borrow_mut().insert(name.to_string());
+        Ok(t.clone())
+    }
+
+    /// A tensor that may be absent, of the given rank.
+    pub fn get_optional(&self, name: &str) -> Option<Tensor> {
+        let t = self.tensors.get(name)?;
+        self.used.borrow_mut().insert(name.to_string());
+        Some(t.clone())
+    }
+
+    /// Fails naming the tensors nothing asked for.
+    pub fn finish(&self) -> Result<(), NeuralError> {
+        let used = self.used.borrow();
+        let extra: Vec<String> = self
+            .tensors
+            .keys()
+            .filter(|k| !used.contains(*k))
+            .cloned()
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        if extra.is_empty() {
+            Ok(())
+        } else {
+            Err(NeuralError::Extra(extra))
+        }
+    }
+
+    /// A view whose names are prefixed: `w.pp("encoder").get("x", ..)` reads `encoder.x`.
+    pub fn pp(&self, prefix: impl AsRef<str>) -> Scope<'_> {
+        Scope {
+            w: self,
+            prefix: prefix.as_ref().to_string(),
+        }
+    }
+
+    /// Values in the network's weights: every tensor but the positional buffer, with the
+    /// weight-norm pair counted as the one weight it makes.
+    pub fn parameter_count(&self) -> usize {
+        self.tensors
+            .iter()
+            .filter(|(k, _)| k.as_str() != "pos_encoder.pe")
+            .map(|(_, t)| t.elem_count())
+            .sum()
+    }
+
+    /// All tensors by name (weight-norm pairs folded), sorted.
+    pub fn tensors(&self) -> BTreeMap<&str, &Tensor> {
+        self.tensors.iter().map(|(k, t)| (k.as_str(), t)).collect()
+    }
+
+    /// Drop a prefix from every name and the tensors outside it (`wav2vec2.` of a CTC model).
+    fn strip_prefix(&mut self, prefix: &str) {
+        let tensors = std::mem::take(&mut self.tensors);
+        self.tensors = tensors
+            .into_iter()
+            .filter_map(|(k, t)| k.strip_prefix(prefix).map(|k| (k.to_string(), t)))
+            .collect();
+    }
+}
+
+/// A prefixed view of [`Weights`], as candle's `VarBuilder::pp`.
+#[derive(Clone)]
+pub struct Scope<'a> {
+    w: &'a Weights,
+    prefix: String,
+}
+
+impl Scope<'_> {
+    pub fn pp(&self, name: impl std::fmt::Display) -> Self {
+        Scope {
+            w: self.w,
+            prefix: self.join(name),
+        }
+    }
+
+    pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor, NeuralError> {
+        self.w.get(&self.join(name), shape)
+    }
+
+    fn join(&self, name: impl std::fmt::Display) -> String {
+        if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{name}", self.prefix)
+        }
+    }
+}
+
+/// `w = g * v / ||v||`, the norm over dims 0 and 1: weight norm with `dim=2`, as wav2vec 2.0's
+/// positional conv uses it. Both stored layouts become one `<module>.weight`.
+fn fold_weight_norm(tensors: &mut HashMap<String, Tensor>) -> Result<(), NeuralError> {
+    let pairs: Vec<(String, String, String)> = tensors
+        .keys()
+        .filter_map(|k| {
+            if let Some(m) = k.strip_suffix(".weight_g") {
+                Some((m.to_string(), k.clone(), format!("{m}.weight_v")))
+            } else {
+                k.strip_suffix(".parametrizations.weight.original0")
+                    .map(|m| {
+                        (
+                            m.to_string(),
+                            k.clone(),
+                            format!("{m}.parametrizations.weight.original1"),
+                        )
+                    })
+            }
+        })
+        .collect();
+    for (module, g_name, v_name) in pairs {
+        let Some(v) = tensors.remove(&v_name) else {
+            return Err(NeuralError::Missing(v_name));
+        };
+        let g = tensors
+            .remove(&g_name)
+            .ok_or_else(|| NeuralError::Missing(g_name.clone()))?;
+        let [_, _, k] = *v.dims() else {
+            return Err(NeuralError::Shape {
+                name: v_name,
+                expected: "3 dimensions (out, in / groups, kernel)".into(),
+                found: v.dims().to_vec(),
+            });
+        };
+        if g.dims() != [1, 1, k] {
+            return Err(NeuralError::Shape {
+                name: g_name,
+                expected: format!("[1, 1, {k}] (weight norm over dim 2)"),
+                found: g.dims().to_vec(),
+            });
+        }
+        // The norm in f64: closer to the exact value than torch's f32 sum, and well within 1e-7.
+        let v64 = v.to_dtype(DType::F64)?;
+        let norm = v64.sqr()?.sum_keepdim(0)?.sum_keepdim(1)?.sqrt()?;
+        let w = v64
+            .broadcast_div(&norm)?
+            .broadcast_mul(&g.to_dtype(DType::F64)?)?;
+        tensors.insert(format!("{module}.weight"), w.to_dtype(DType::F32)?);
+    }
+    Ok(())
+}
+
+/// Read an EmoFace checkpoint: `.safetensors` by its header, anything else as a torch zip.
+pub fn load(path: &Path) -> Result<Weights, NeuralError> {
+    let io = |source| NeuralError::Io {
+        path: path.into(),
+        source,
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    // Only the head and the tail are needed to tell the formats apart and to spot a truncated zip.
+    let mut head = Vec::with_capacity(16);
+    (&mut file).take(16).read_to_end(&mut head).map_err(io)?;
+    if head.starts_with(b"PK") {
+        let len = file.metadata().map_err(io)?.len();
+        let from = len.saturating_sub(ZIP_TAIL);
+        file.seek(SeekFrom::Start(from)).map_err(io)?;
+        let mut tail = Vec::new();
+        file.read_to_end(&mut tail).map_err(io)?;
+        check_zip(path, &tail)?;
+        load_pth(path)
+    } else if looks_like_safetensors(&head) {
+        load_safetensors(path)
+    } else if head.first() == Some(&0x80) {
+        Err(bad(
+            path,
+            "a legacy (pre-1.6, non-zip) torch file; re-save it with torch.save in a current PyTorch",
+        ))
+    } else {
+        Err(bad(
+            path,
+            "neither a PyTorch .pth (zip) nor a safetensors file",
+        ))
+    }
+}
+
+/// The zip end-of-central-directory record lies in the last 22 + 65535 bytes.
+const ZIP_TAIL: u64 = 65_557;
+
+fn bad(path: &Path, detail: impl Into<String>) -> NeuralError {
+    NeuralError::Format {
+        path: path.into(),
+        detail: detail.into(),
+    }
+}
+
+fn looks_like_safetensors(bytes: &[u8]) -> bool {
+    bytes.len() > 9 && bytes[8] == b'{'
+}
+
+fn load_pth(path: &Path) -> Result<Weights, NeuralError> {
+    let read = |key: Option<&str>| {
+        candle_core::pickle::read_all_with_key(path, key)
+            .map_err(|e| bad(path, format!("cannot read the torch file: {e}")))
+    };
+    let mut tensors = read(None)?;
+    let mut nested_key = None;
+    if tensors.is_empty() {
+        let keys = top_level_keys(path)?;
+        let Some(key) = NESTED_KEYS.iter().find(|k| keys.iter().any(|x| x == *k)) else {
+            return Err(bad(
+                path,
+                format!(
+                    "no tensors at the top level, and no state_dict under any of {NESTED_KEYS:?} \
+                         (top-level keys: {keys:?})"
+                ),
+            ));
+        };
+        tensors = read(Some(key))?;
+        if tensors.is_empty() {
+            return Err(bad(path, format!("no tensors under the key {key:?}")));
+        }
+        nested_key = Some(key.to_string());
+    }
+    Weights::from_tensors(
+        tensors.into_iter().collect(),
+        Source::Pth { nested_key },
+        None,
+    )
+}
+
+/// A truncated zip has no central directory: say so, instead of a zip library's message.
+fn check_zip(path: &Path, tail: &[u8]) -> Result<(), NeuralError> {
+    if tail.windows(4).any(|w| w == b"PK\x05\x06") {
+        Ok(())
+    } else {
+        Err(bad(
+            path,
+            "truncated torch zip file (no central directory): the file is incomplete",
+        ))
+    }
+}
+
+/// The string keys of the pickled top-level dict, to find a nested state_dict.
+fn top_level_keys(path: &Path) -> Result<Vec<String>, NeuralError> {
+    use candle_core::pickle::{Object, Stack};
+    let file = std::fs::File::open(path).map_err(|source| NeuralError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let mut zip =
+        zip::ZipArchive::new(BufReader::new(file)).map_err(|e| bad(path, e.to_string()))?;
+    let name = zip
+        .file_names()
+        .filter_map(|f| f.ok())
+        .find(|f| f.ends_with("data.pkl"))
+        .map(|f| f.into_owned());
+    let Some(name) = name else {
+        return Err(bad(path, "no data.pkl in the torch zip"));
+    };
+    let entry = zip.by_name(&name).map_err(|e| bad(path, e.to_string()))?;
+    let mut stack = Stack::empty();
+    stack
+        .read_loop(&mut BufReader::new(entry))
+        .map_err(|e| bad(path, format!("cannot parse the pickle: {e}")))?;
+    match stack.finalize() {
+        Ok(Object::Dict(items)) => Ok(items
+            .into_iter()
+            .filter_map(|(k, _)| match k {
+                Object::Unicode(s) => Some(s),
+                _ => None,
+            })
+            .collect()),
+        Ok(_) => Err(bad(
+            path,
+            "the pickle does not hold a dict of tensors (a state_dict)",
+        )),
+        Err(e) => Err(bad(path, format!("cannot parse the pickle: {e}"))),
+    }
+}
+
+fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
+    let metadata = safetensors_metadata(path)?;
+    // SAFETY: the file is mapped read-only; a checkpoint changed on disk while it is mapped is the
+    // usual mmap caveat, which every safetensors loader shares.
+    let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(path) }
+        .map_err(|e| bad(path, format!("invalid safetensors file: {e}")))?;
+    let tensors = st
+        .tensors()
+        .into_iter()
+        .map(|(name, _)| {
+            let t = st
+                .load(&name, &Device::Cpu)
+                .map_err(|e| bad(path, format!("tensor {name}: {e}")))?;
+            Ok((name, t))
+        })
+        .collect::<Result<HashMap<_, _>, NeuralError>>()?;
+    let config = match metadata.get(METADATA_CONFIG) {
+        Some(json) => Some(serde_json::from_str(json).map_err(|e| {
+            bad(
+                path,
+                format!("metadata {METADATA_CONFIG:?} is not a valid config: {e}"),
+            )
+        })?),
+        None => None,
+    };
+    Weights::from_tensors(tensors, Source::Safetensors, config)
+}
+
+/// The `__metadata__` of a safetensors header (8-byte little-endian length, then JSON).
+fn safetensors_metadata(path: &Path) -> Result<HashMap<String, String>, NeuralError> {
+    let mut file = std::fs::File::open(path).map_err(|source| NeuralError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len)
+        .map_err(|_| bad(path, "truncated safetensors header"))?;
+    let len = u64::from_le_bytes(len);
+    if len > 100_000_000 {
+        return Err(bad(
+            path,
+            format!("safetensors header of {len} bytes is implausible"),
+        ));
+    }
+    let mut header = vec![0u8; len as usize];
+    file.read_exact(&mut header)
+        .map_err(|_| bad(path, "truncated safetensors header"))?;
+    let header: serde_json::Value = serde_json::from_slice(&header)
+        .map_err(|e| bad(path, format!("bad safetensors header: {e}")))?;
+    Ok(header
+        .get("__metadata__")
+        .and_then(|m| m.as_object())
+        .map(|m| {
+            m.iter()
+                .filter_map(|(k, v)| v.as_str().map(|v| (k.clone(), v.to_string())))
+                .collect()
+        })
+        .unwrap_or_default())
+}
+
+/// Write tensors with `config` in the metadata, so that the file says its form and sizes.
+pub fn save_safetensors(
+    tensors: &BTreeMap<&str, &Tensor>,
+    config: &EmoFaceConfig,
+    path: &Path,
+) -> Result<(), NeuralError> {
+    let json = serde_json::to_string(config).map_err(|e| NeuralError::Config(e.to_string()))?;
+    let metadata = HashMap::from([(METADATA_CONFIG.to_string(), json)]);
+    let data: Vec<(&str, Tensor)> = tensors
+        .iter()
+        .map(|(k, t)| Ok((*k, t.contiguous()?)))
+        .collect::<Result<_, NeuralError>>()?;
+    safetensors::tensor::serialize_to_file(data, Some(metadata), path).map_err(|e| {
+        NeuralError::Io {
+            path: path.into(),
+            source: std::io::Error::other(e),
+        }
+    })
+}
+
+/// A Hugging Face wav2vec 2.0 model: a directory, or a hub id found in the local hub cache.
+pub fn load_wav2vec2(model: &str) -> Result<(Weights, Wav2Vec2Config), NeuralError> {
+    let dir = resolve_hub(model)?;
+    let config_path = dir.join("config.json");
+    let text = std::fs::read_to_string(&config_path).map_err(|source| NeuralError::Io {
+        path: config_path.clone(),
+        source,
+    })?;
+    let config = parse_hf_config(&text).map_err(|detail| bad(&config_path, detail))?;
+    let st = dir.join("model.safetensors");
+    let bin = dir.join("pytorch_model.bin");
+    let mut w = if st.exists() {
+        load_safetensors(&st)?
+    } else if bin.exists() {
+        load(&bin)?
+    } else {
+        return Err(bad(
+            &dir,
+            "neither model.safetensors nor pytorch_model.bin in the directory",
+        ));
+    };
+    // Wav2Vec2ForCTC / ForPreTraining keep the encoder under `wav2vec2.`; their heads are not ours.
+    if w.tensors.keys().any(|k| k.starts_with("wav2vec2.")) {
+        w.strip_prefix("wav2vec2.");
+    }
+    Ok((w, config))
+}
+
+fn parse_hf_config(text: &str) -> Result<Wav2Vec2Config, String> {
+    let v: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("invalid JSON: {e}"))?;
+    let get = |k: &str| v.get(k).ok_or_else(|| format!("no {k:?}"));
+    let num = |k: &str| {
+        get(k)?
+            .as_u64()
+            .map(|x| x as usize)
+            .ok_or_else(|| format!("{k:?} is not a count"))
+    };
+    let list = |k: &str| -> Result<Vec<usize>, String> {
+        get(k)?
+            .as_array()
+            .and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect())
+            .ok_or_else(|| format!("{k:?} is not a list of counts"))
+    };
+    let text_is = |k: &str, want: &str| v.get(k).and_then(|x| x.as_str()).is_none_or(|x| x == want);
+    if !text_is("feat_extract_norm", "group")
+        || v.get("do_stable_layer_norm").and_then(|x| x.as_bool()) == Some(true)
+        || v.get("conv_bias").and_then(|x| x.as_bool()) == Some(true)
+    {
+        return Err(
+            "only the wav2vec 2.0 BASE architecture is supported (feat_extract_norm \"group\", \
+                    do_stable_layer_norm false, conv_bias false), as EmoFace uses"
+                .into(),
+        );
+    }
+    if !text_is("hidden_act", "gelu") || !text_is("feat_extract_activation", "gelu") {
+        return Err("only GELU activations are supported".into());
+    }
+    let config = Wav2Vec2Config {
+        conv_dim: list("conv_dim")?,
+        conv_kernel: list("conv_kernel")?,
+        conv_stride: list("conv_stride")?,
+        hidden_size: num("hidden_size")?,
+        num_hidden_layers: num("num_hidden_layers")?,
+        num_attention_heads: num("num_attention_heads")?,
+        intermediate_size: num("intermediate_size")?,
+        num_conv_pos_embeddings: num("num_conv_pos_embeddings")?,
+        num_conv_pos_embedding_groups: num("num_conv_pos_embedding_groups")?,
+        layer_norm_eps: get("layer_norm_eps")?
+            .as_f64()
+            .ok_or("\"layer_norm_eps\" is not a number")?,
+    };
+    config.validate().map_err(|e| e.to_string())?;
+    Ok(config)
+}
+
+/// A directory as given, or `org/name` in the hub cache (`$HF_HUB_CACHE`, `$HF_HOME/hub` or
+/// `~/.cache/huggingface/hub`): `models--org--name/snapshots/<refs/main>`.
+fn resolve_hub(model: &str) -> Result<PathBuf, NeuralError> {
+    let path = PathBuf::from(model);
+    if path.is_dir() {
+        return Ok(path);
+    }
+    let cache = std::env::var_os("HF_HUB_CACHE")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HF_HOME").map(|h| PathBuf::from(h).join("hub")))
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/huggingface/hub"))
+        })
+        .ok_or_else(|| {
+            bad(
+                &path,
+                "not a directory, and no hub cache location (HOME unset)",
+            )
+        })?;
+    let repo = cache.join(format!("models--{}", model.replace('/', "--")));
+    let refs = repo.join("refs/main");
+    let snapshot = std::fs::read_to_string(&refs).map_err(|_| {
+        bad(
+            &path,
+            format!(
+                "not a directory, and not in the hub cache ({} missing)",
+                refs.display()
+            ),
+        )
+    })?;
+    let dir = repo.join("snapshots").join(snapshot.trim());
+    if dir.is_dir() {
+        Ok(dir)
+    } else {
+        Err(bad(&dir, "hub cache snapshot missing"))
+    }
+}

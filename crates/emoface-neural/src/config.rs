@@ -1,0 +1,231 @@
+//! Sizes and form of an EmoFace network.
+//!
+//! A checkpoint written by this project records its [`EmoFaceConfig`] as JSON in the safetensors
+//! metadata (key [`METADATA_CONFIG`]). A reference checkpoint records nothing: its sizes are then
+//! inferred from tensor shapes ([`EmoFaceConfig::infer`]) and its form is [`Form::Reference`]. Two
+//! sizes cannot be read from shapes; the rule for them is:
+//! - attention heads are `width / 64` in both encoders (the base sizes: 768 / 12 and 512 / 8);
+//! - conv strides are wav2vec 2.0's (5, 2, 2, 2, 2, 2, 2), so the kernels must be (10, 3, 3, 3, 3, 2, 2).
+
+use serde::{Deserialize, Serialize};
+
+use crate::NeuralError;
+use crate::checkpoint::Weights;
+
+/// Safetensors metadata key holding the JSON [`EmoFaceConfig`].
+pub const METADATA_CONFIG: &str = "emoface.config";
+
+/// Number of emotion classes and of rig controls: fixed by the task, not by the checkpoint.
+pub const EMOTIONS: usize = 7;
+pub const CONTROLS: usize = emoface::CONTROL_COUNT;
+
+/// Head width the sizes rule assumes when a checkpoint does not say.
+const HEAD_DIM: usize = 64;
+const BASE_KERNELS: [usize; 7] = [10, 3, 3, 3, 3, 2, 2];
+const BASE_STRIDES: [usize; 7] = [5, 2, 2, 2, 2, 2, 2];
+
+/// Which Audio2Rig the weights mean.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Form {
+    /// The reference code's behaviour: every frame gets position 0 and attends only to itself.
+    Reference,
+    /// The paper's intent: real positions, attention across time.
+    Intended,
+}
+
+impl Form {
+    pub fn name(self) -> &'static str {
+        match self {
+            Form::Reference => "reference",
+            Form::Intended => "intended",
+        }
+    }
+}
+
+/// wav2vec 2.0 sizes (the fields of its `config.json` that the network depends on).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Wav2Vec2Config {
+    pub conv_dim: Vec<usize>,
+    pub conv_kernel: Vec<usize>,
+    pub conv_stride: Vec<usize>,
+    pub hidden_size: usize,
+    pub num_hidden_layers: usize,
+    pub num_attention_heads: usize,
+    pub intermediate_size: usize,
+    pub num_conv_pos_embeddings: usize,
+    pub num_conv_pos_embedding_groups: usize,
+    pub layer_norm_eps: f64,
+}
+
+impl Wav2Vec2Config {
+    /// facebook/wav2vec2-base-960h.
+    pub fn base() -> Self {
+        Self {
+            conv_dim: vec![512; 7],
+            conv_kernel: BASE_KERNELS.to_vec(),
+            conv_stride: BASE_STRIDES.to_vec(),
+            hidden_size: 768,
+            num_hidden_layers: 12,
+            num_attention_heads: 12,
+            intermediate_size: 3072,
+            num_conv_pos_embeddings: 128,
+            num_conv_pos_embedding_groups: 16,
+            layer_norm_eps: 1e-5,
+        }
+    }
+
+    /// Samples the conv stack needs for one output frame (400 for the base stack).
+    pub fn receptive_field(&self) -> usize {
+        self.conv_kernel
+            .iter()
+            .zip(&self.conv_stride)
+            .rev()
+            .fold(1, |rf, (&k, &s)| (rf - 1) * s + k)
+    }
+
+    /// Samples between output frames (320 for the base stack).
+    pub fn hop(&self) -> usize {
+        self.conv_stride.iter().product()
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), NeuralError> {
+        let n = self.conv_dim.len();
+        if n == 0 || self.conv_kernel.len() != n || self.conv_stride.len() != n {
+            return Err(NeuralError::Config(format!(
+                "conv_dim, conv_kernel and conv_stride must have the same non-zero length \
+                 ({}, {}, {})",
+                self.conv_dim.len(),
+                self.conv_kernel.len(),
+                self.conv_stride.len()
+            )));
+        }
+        check_heads("audio encoder", self.hidden_size, self.num_attention_heads)?;
+        if self.num_conv_pos_embedding_groups == 0
+            || self.hidden_size % self.num_conv_pos_embedding_groups != 0
+        {
+            return Err(NeuralError::Config(format!(
+                "positional conv groups {} do not divide the hidden size {}",
+                self.num_conv_pos_embedding_groups, self.hidden_size
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Everything that fixes the network's shape and behaviour.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EmoFaceConfig {
+    pub form: Form,
+    pub audio: Wav2Vec2Config,
+    /// Emotion embedding width (256).
+    pub emotion_dim: usize,
+    /// Audio2Rig width (512).
+    pub d_model: usize,
+    pub heads: usize,
+    pub ffn_dim: usize,
+    pub layers: usize,
+    pub layer_norm_eps: f64,
+}
+
+impl EmoFaceConfig {
+    /// The paper's sizes.
+    pub fn base(form: Form) -> Self {
+        Self {
+            form,
+            audio: Wav2Vec2Config::base(),
+            emotion_dim: 256,
+            d_model: 512,
+            heads: 8,
+            ffn_dim: 2048,
+            layers: 10,
+            layer_norm_eps: 1e-5,
+        }
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), NeuralError> {
+        self.audio.validate()?;
+        check_heads("Audio2Rig", self.d_model, self.heads)
+    }
+
+    /// Sizes of a checkpoint without metadata, from its tensor shapes (see the module docs).
+    pub fn infer(w: &Weights) -> Result<Self, NeuralError> {
+        let dim = |name: &str, axis: usize| -> Result<usize, NeuralError> {
+            let shape = w
+                .shape(name)
+                .ok_or_else(|| NeuralError::Missing(name.to_string()))?;
+            shape.get(axis).copied().ok_or_else(|| NeuralError::Shape {
+                name: name.to_string(),
+                expected: format!("at least {} dimensions", axis + 1),
+                found: shape.to_vec(),
+            })
+        };
+        let conv =
+            |i: usize| format!("audio_encoder.feature_extractor.conv_layers.{i}.conv.weight");
+        let conv_layers = w.count_indexed(conv);
+        if conv_layers == 0 {
+            return Err(NeuralError::Missing(conv(0)));
+        }
+        let conv_dim = (0..conv_layers)
+            .map(|i| dim(&conv(i), 0))
+            .collect::<Result<Vec<_>, _>>()?;
+        let conv_kernel = (0..conv_layers)
+            .map(|i| dim(&conv(i), 2))
+            .collect::<Result<Vec<_>, _>>()?;
+        if conv_kernel != BASE_KERNELS {
+            return Err(NeuralError::Config(format!(
+                "conv kernels {conv_kernel:?} are not wav2vec 2.0's {BASE_KERNELS:?}, so the strides \
+                 cannot be inferred; save the model with its config (safetensors metadata)"
+            )));
+        }
+        let hidden_size = dim("audio_encoder.feature_projection.projection.weight", 0)?;
+        let pos = if w
+            .shape("audio_encoder.encoder.pos_conv_embed.conv.weight_v")
+            .is_some()
+        {
+            "audio_encoder.encoder.pos_conv_embed.conv.weight_v"
+        } else {
+            "audio_encoder.encoder.pos_conv_embed.conv.parametrizations.weight.original1"
+        };
+        let per_group = dim(pos, 1)?;
+        let d_model = dim("in_fn.weight", 0)?;
+        let config = Self {
+            form: Form::Reference,
+            audio: Wav2Vec2Config {
+                conv_dim,
+                conv_kernel,
+                conv_stride: BASE_STRIDES.to_vec(),
+                hidden_size,
+                num_hidden_layers: w.count_indexed(|i| {
+                    format!("audio_encoder.encoder.layers.{i}.attention.q_proj.weight")
+                }),
+                num_attention_heads: hidden_size / HEAD_DIM,
+                intermediate_size: dim(
+                    "audio_encoder.encoder.layers.0.feed_forward.intermediate_dense.weight",
+                    0,
+                )?,
+                num_conv_pos_embeddings: dim(pos, 2)?,
+                num_conv_pos_embedding_groups: hidden_size.checked_div(per_group).unwrap_or(0),
+                layer_norm_eps: 1e-5,
+            },
+            emotion_dim: dim("embed.weight", 1)?,
+            d_model,
+            heads: d_model / HEAD_DIM,
+            ffn_dim: dim("encoder.layers.0.linear1.weight", 0)?,
+            layers: w.count_indexed(|i| format!("encoder.layers.{i}.linear1.weight")),
+            layer_norm_eps: 1e-5,
+        };
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+fn check_heads(what: &str, width: usize, heads: usize) -> Result<(), NeuralError> {
+    if heads == 0 || width % heads != 0 {
+        return Err(NeuralError::Config(format!(
+            "{what}: {heads} attention heads do not divide the width {width} \
+             (without metadata the rule is width / 64 heads)"
+        )));
+    }
+    Ok(())
+}

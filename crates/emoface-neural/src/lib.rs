@@ -1,0 +1,53 @@
+//! The EmoFace network on candle: the reference checkpoint, exactly, in Rust.
+//!
+//! One module per component, named as the checkpoint's key tree:
+//! [`audio_encoder`] (`audio_encoder.*`, wav2vec 2.0), [`emotion_encoder`] (`embed`, `emotion.*`),
+//! [`audio2rig`] (`encoder.*`, both forms), [`model`] (the forward that joins them with `in_fn`,
+//! `pos_encoder` and `out_fn`), [`checkpoint`] (reading and writing), [`config`] (sizes and form)
+//! and [`engine`] (the [`emoface::engine::Engine`], with exact and windowed long-audio paths).
+
+pub mod audio2rig;
+pub mod audio_encoder;
+pub mod checkpoint;
+pub mod config;
+pub mod emotion_encoder;
+pub mod engine;
+pub mod model;
+mod nn;
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+pub use config::{EmoFaceConfig, Form, Wav2Vec2Config};
+pub use engine::{LongAudio, NeuralEngine};
+pub use model::EmoFace;
+
+/// Everything that can go wrong loading or running the network.
+#[derive(Debug, Error)]
+pub enum NeuralError {
+    #[error("cannot read {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {detail}", path.display())]
+    Format { path: PathBuf, detail: String },
+    #[error("checkpoint lacks tensor {0}")]
+    Missing(String),
+    #[error("checkpoint has tensors this model does not use: {}", .0.join(", "))]
+    Extra(Vec<String>),
+    #[error("tensor {name} has shape {found:?}, expected {expected}")]
+    Shape {
+        name: String,
+        expected: String,
+        found: Vec<usize>,
+    },
+    #[error("model config: {0}")]
+    Config(String),
+    #[error("clip of {samples} samples is shorter than the {min} (at 16 kHz) the network needs")]
+    TooShort { samples: usize, min: usize },
+    #[error("tensor computation failed: {0}")]
+    Candle(#[from] candle_core::Error),
+}

@@ -1,0 +1,204 @@
+//! The whole EmoFace network, in the reference forward's order:
+//!
+//! ```text
+//! samples ─> audio_encoder.feature_extractor ─> (L, 512) at ~50 Hz
+//!         ─> linear interpolation to T frames (align_corners) ─> audio_encoder.{feature_projection,
+//!            encoder} ─> in_fn ─> + positional encoding ─> + emotion ─> encoder (Audio2Rig) ─> out_fn
+//! ```
+
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use emoface::emotion::EmotionWeights;
+
+use crate::NeuralError;
+use crate::audio_encoder::Wav2Vec2;
+use crate::audio2rig::Audio2Rig;
+use crate::checkpoint::{self, Weights};
+use crate::config::{CONTROLS, EmoFaceConfig, Form};
+use crate::emotion_encoder::EmotionEncoder;
+use crate::nn::Linear;
+
+type Result<T> = std::result::Result<T, NeuralError>;
+
+pub struct EmoFace {
+    config: EmoFaceConfig,
+    audio_encoder: Wav2Vec2,
+    in_fn: Linear,
+    /// `pos_encoder.pe` rows as stored (`(max_len, 1, d)` in the reference), if the file has them.
+    pe: Option<Tensor>,
+    emotion: EmotionEncoder,
+    encoder: Audio2Rig,
+    out_fn: Linear,
+}
+
+impl EmoFace {
+    /// Load a checkpoint (`.pth` or `.safetensors`), checking every tensor.
+    pub fn load(path: &Path) -> Result<Self> {
+        Self::from_weights(&checkpoint::load(path)?)
+    }
+
+    /// Build from weights; the config is the one they record, else inferred from their shapes.
+    pub fn from_weights(w: &Weights) -> Result<Self> {
+        let config = match &w.config {
+            Some(c) => c.clone(),
+            None => EmoFaceConfig::infer(w)?,
+        };
+        Self::with_config(w, config)
+    }
+
+    /// Build with an explicit config (e.g. to read reference weights as the intended form).
+    pub fn with_config(w: &Weights, config: EmoFaceConfig) -> Result<Self> {
+        config.validate()?;
+        let root = w.pp("");
+        let c = &config;
+        let h = c.audio.hidden_size;
+        let d = c.d_model;
+        let audio_encoder = Wav2Vec2::load(&root.pp("audio_encoder"), &c.audio)?;
+        // Training-only (SpecAugment): present in every wav2vec 2.0 state_dict, unused here.
+        if let Some(t) = w.get_optional("audio_encoder.masked_spec_embed") {
+            check_shape("audio_encoder.masked_spec_embed", &t, &[h])?;
+        }
+        let pe = w.get_optional("pos_encoder.pe");
+        if let Some(t) = &pe {
+            let dims = t.dims();
+            if !(dims.len() == 3 && dims[0] >= 1 && dims[1] == 1 && dims[2] == d) {
+                return Err(NeuralError::Shape {
+                    name: "pos_encoder.pe".into(),
+                    expected: format!("[max_len, 1, {d}]"),
+                    found: dims.to_vec(),
+                });
+            }
+        }
+        let model = Self {
+            audio_encoder,
+            in_fn: Linear::load(&root.pp("in_fn"), h, d)?,
+            pe: pe.map(|t| t.squeeze(1)).transpose()?,
+            emotion: EmotionEncoder::load(&root, c.emotion_dim, d)?,
+            encoder: Audio2Rig::load(&root.pp("encoder"), c)?,
+            out_fn: Linear::load(&root.pp("out_fn"), d, CONTROLS)?,
+            config,
+        };
+        w.finish()?;
+        Ok(model)
+    }
+
+    pub fn config(&self) -> &EmoFaceConfig {
+        &self.config
+    }
+
+    /// Fewest samples the conv stack accepts (400 at 16 kHz, 25 ms, for the base stack).
+    pub fn min_samples(&self) -> usize {
+        self.config.audio.receptive_field()
+    }
+
+    /// Normalised 16 kHz samples and one emotion blend per output frame in, `(T, 174)` out before
+    /// post-processing, `T = weights.len()`.
+    pub fn forward(&self, samples: &[f32], weights: &[EmotionWeights]) -> Result<Tensor> {
+        self.decode(&self.features(samples, weights.len())?, 0, weights)
+    }
+
+    /// The conv features interpolated to `t` frames, `(t, 512)`: everything before the first
+    /// layer that looks beyond its neighbourhood, so any split of them in time is exact.
+    pub fn features(&self, samples: &[f32], t: usize) -> Result<Tensor> {
+        if samples.len() < self.min_samples() {
+            return Err(NeuralError::TooShort {
+                samples: samples.len(),
+                min: self.min_samples(),
+            });
+        }
+        if t == 0 {
+            return Err(NeuralError::Config("no frames to animate".into()));
+        }
+        let features = self.audio_encoder.feature_extractor.forward(samples)?;
+        interpolate_align_corners(&features, t)
+    }
+
+    /// Frames `first..first + rows` of the clip from their [`EmoFace::features`] rows: `(rows, 174)`.
+    pub fn decode(
+        &self,
+        features: &Tensor,
+        first: usize,
+        weights: &[EmotionWeights],
+    ) -> Result<Tensor> {
+        let t = features.dim(0)?;
+        let hidden = self.audio_encoder.encode(features)?;
+        let x = self.in_fn.forward(&hidden)?;
+        let x = match self.config.form {
+            Form::Reference => x.broadcast_add(&self.positions(0, 1)?)?,
+            Form::Intended => (x + self.positions(first, first + t)?)?,
+        };
+        let x = (x + self.emotion.forward(weights)?)?;
+        let x = self.encoder.forward(&x)?;
+        self.out_fn.forward(&x)
+    }
+
+    /// Rows `from..to` of the sinusoidal table: the stored buffer's, computed beyond it.
+    fn positions(&self, from: usize, to: usize) -> Result<Tensor> {
+        let d = self.config.d_model;
+        let stored = self.pe.as_ref().map_or(Ok(0), |pe| pe.dim(0))?;
+        let split = to.min(stored).max(from);
+        let mut rows = Vec::with_capacity(2);
+        if let Some(pe) = self.pe.as_ref().filter(|_| split > from) {
+            rows.push(pe.narrow(0, from, split - from)?);
+        }
+        if to > split {
+            rows.push(sinusoid(split, to, d)?);
+        }
+        Ok(Tensor::cat(&rows, 0)?)
+    }
+}
+
+/// The positional buffer as torch builds it, in f32: `PE(p, 2i) = sin(p * exp(2i * -ln(1e4) / d))`.
+fn sinusoid(from: usize, to: usize, d: usize) -> Result<Tensor> {
+    let k = (-(10000f64.ln()) / d as f64) as f32;
+    let div: Vec<f32> = (0..d).step_by(2).map(|i| (i as f32 * k).exp()).collect();
+    let mut pe = vec![0f32; (to - from) * d];
+    for (row, p) in pe.chunks_exact_mut(d).zip(from..to) {
+        for (i, &dv) in div.iter().enumerate() {
+            let a = p as f32 * dv;
+            row[2 * i] = a.sin();
+            if 2 * i + 1 < d {
+                row[2 * i + 1] = a.cos();
+            }
+        }
+    }
+    Ok(Tensor::from_vec(pe, (to - from, d), &Device::Cpu)?)
+}
+
+/// `F.interpolate(mode="linear", align_corners=True)` along time, `(L, C)` to `(T, C)`, in f32 as
+/// torch computes it.
+pub fn interpolate_align_corners(x: &Tensor, t: usize) -> Result<Tensor> {
+    let (l, c) = x.dims2()?;
+    let src = x.flatten_all()?.to_vec1::<f32>()?;
+    let scale = if t > 1 {
+        (l - 1) as f32 / (t - 1) as f32
+    } else {
+        0.0
+    };
+    let mut out = vec![0f32; t * c];
+    for (i, row) in out.chunks_exact_mut(c).enumerate() {
+        let pos = scale * i as f32;
+        let i0 = (pos as usize).min(l - 1);
+        let i1 = if i0 + 1 < l { i0 + 1 } else { i0 };
+        let lambda1 = pos - i0 as f32;
+        let lambda0 = 1.0 - lambda1;
+        let (a, b) = (&src[i0 * c..(i0 + 1) * c], &src[i1 * c..(i1 + 1) * c]);
+        for ((o, &a), &b) in row.iter_mut().zip(a).zip(b) {
+            *o = lambda0 * a + lambda1 * b;
+        }
+    }
+    Ok(Tensor::from_vec(out, (t, c), &Device::Cpu)?)
+}
+
+fn check_shape(name: &str, t: &Tensor, shape: &[usize]) -> Result<()> {
+    if t.dims() == shape {
+        Ok(())
+    } else {
+        Err(NeuralError::Shape {
+            name: name.into(),
+            expected: format!("{shape:?}"),
+            found: t.dims().to_vec(),
+        })
+    }
+}

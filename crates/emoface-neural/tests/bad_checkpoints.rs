@@ -1,0 +1,163 @@
+//! Damaged or mismatched checkpoints give errors that name the problem, never a panic.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use emoface_neural::EmoFace;
+use emoface_neural::checkpoint::{self, Source};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
+}
+
+fn error_of(path: &Path) -> String {
+    match EmoFace::load(path) {
+        Ok(_) => panic!("{} loaded", path.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// The tiny model's tensors, edited, as a safetensors file without metadata (so, as a reference
+/// checkpoint would be read).
+fn edited(dir: &Path, edit: impl FnOnce(&mut HashMap<String, Tensor>)) -> PathBuf {
+    let mut t: HashMap<String, Tensor> = candle_core::pickle::read_all(fixture("tiny_b.pth"))
+        .unwrap()
+        .into_iter()
+        .collect();
+    edit(&mut t);
+    let path = dir.join("edited.safetensors");
+    candle_core::safetensors::save(&t, &path).unwrap();
+    path
+}
+
+#[test]
+fn truncated_pth() {
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(fixture("tiny_b.pth")).unwrap();
+    let path = dir.path().join("cut.pth");
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let e = error_of(&path);
+    assert!(e.contains("truncated"), "{e}");
+}
+
+#[test]
+fn truncated_safetensors() {
+    let dir = tempfile::tempdir().unwrap();
+    let full = edited(dir.path(), |_| {});
+    let bytes = std::fs::read(&full).unwrap();
+    let path = dir.path().join("cut.safetensors");
+    std::fs::write(&path, &bytes[..bytes.len() - 1000]).unwrap();
+    let e = error_of(&path);
+    assert!(e.contains("invalid safetensors"), "{e}");
+}
+
+#[test]
+fn random_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("noise.pth");
+    let bytes: Vec<u8> = (0..4096u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    std::fs::write(&path, bytes).unwrap();
+    let e = error_of(&path);
+    assert!(
+        e.contains("neither a PyTorch .pth (zip) nor a safetensors file"),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_file() {
+    let e = error_of(Path::new("/nonexistent/model.pth"));
+    assert!(e.contains("cannot read /nonexistent/model.pth"), "{e}");
+}
+
+#[test]
+fn missing_tensor() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = edited(dir.path(), |t| {
+        t.remove("encoder.layers.1.norm2.bias");
+    });
+    let e = error_of(&path);
+    assert_eq!(e, "checkpoint lacks tensor encoder.layers.1.norm2.bias");
+}
+
+#[test]
+fn missing_half_of_a_weight_norm_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = edited(dir.path(), |t| {
+        t.remove("audio_encoder.encoder.pos_conv_embed.conv.weight_v");
+    });
+    let e = error_of(&path);
+    assert!(
+        e.contains("audio_encoder.encoder.pos_conv_embed.conv.weight_v"),
+        "{e}"
+    );
+}
+
+#[test]
+fn extra_tensor() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = edited(dir.path(), |t| {
+        t.insert(
+            "decoder.bias".into(),
+            Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap(),
+        );
+    });
+    let e = error_of(&path);
+    assert_eq!(
+        e,
+        "checkpoint has tensors this model does not use: decoder.bias"
+    );
+}
+
+#[test]
+fn wrong_shape() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = edited(dir.path(), |t| {
+        let w = Tensor::zeros((174, 63), candle_core::DType::F32, &Device::Cpu).unwrap();
+        t.insert("out_fn.weight".into(), w);
+    });
+    let e = error_of(&path);
+    assert_eq!(
+        e,
+        "tensor out_fn.weight has shape [174, 63], expected [174, 64]"
+    );
+}
+
+#[test]
+fn bad_metadata_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = checkpoint::load(&fixture("tiny_b.pth")).unwrap();
+    let mut config = EmoFace::from_weights(&w).unwrap().config().clone();
+    config.d_model = 96;
+    let path = dir.path().join("m.safetensors");
+    checkpoint::save_safetensors(&w.tensors(), &config, &path).unwrap();
+    let e = error_of(&path);
+    assert!(e.contains("has shape") && e.contains("expected"), "{e}");
+}
+
+/// `torch.save({"model": {...}, "epoch": 3})` is read from its key, and says so.
+#[test]
+fn nested_state_dict_is_found_and_reported() {
+    let w = checkpoint::load(&fixture("nested.pth")).unwrap();
+    assert_eq!(
+        w.source,
+        Source::Pth {
+            nested_key: Some("model".into())
+        }
+    );
+    assert_eq!(w.shape("in_fn.bias"), Some(&[3][..]));
+}
+
+#[test]
+fn dict_without_tensors() {
+    let e = error_of(&fixture("no_tensors.pth"));
+    assert!(
+        e.contains("no tensors at the top level") && e.contains("\"epoch\""),
+        "{e}"
+    );
+}

@@ -1,0 +1,146 @@
+//! The Rust network against PyTorch's outputs for the same weights (tests/fixtures, made by
+//! scripts/make_neural_fixtures.py): max abs difference <= 1e-4 before post-processing.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use emoface::emotion::EmotionWeights;
+use emoface_neural::checkpoint::{self, Source};
+use emoface_neural::{EmoFace, Form, LongAudio, NeuralEngine};
+
+const TOLERANCE: f32 = 1e-4;
+const CASES: usize = 4;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
+}
+
+fn read(name: &str) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(fixture(name), &Device::Cpu).expect("fixture readable")
+}
+
+struct Case {
+    raw: Vec<f32>,
+    weights: Vec<EmotionWeights>,
+}
+
+fn cases() -> Vec<Case> {
+    let t = read("cases.safetensors");
+    (0..CASES)
+        .map(|i| {
+            let w = t[&format!("case{i}.weights")].to_vec2::<f32>().unwrap();
+            Case {
+                raw: t[&format!("case{i}.raw")].to_vec1().unwrap(),
+                weights: w.into_iter().map(|r| r.try_into().unwrap()).collect(),
+            }
+        })
+        .collect()
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar()
+        .unwrap()
+}
+
+/// Every case of a model against PyTorch; returns the worst difference.
+fn check(model: &EmoFace, outputs: &str, form: Form) -> f32 {
+    let expected = read(outputs);
+    let mut worst = 0f32;
+    for (i, case) in cases().iter().enumerate() {
+        let x = emoface::audio::normalise(&case.raw);
+        let y = model.forward(&x, &case.weights).unwrap();
+        let d = max_abs_diff(&y, &expected[&format!("case{i}.{}", form.name())]);
+        eprintln!(
+            "{outputs} case {i} {}: T = {}, max abs diff {d:.3e}",
+            form.name(),
+            case.weights.len()
+        );
+        assert!(d <= TOLERANCE, "case {i}: {d} > {TOLERANCE}");
+        worst = worst.max(d);
+    }
+    worst
+}
+
+#[test]
+fn reference_form_newer_weight_norm_layout() {
+    let model = EmoFace::load(&fixture("tiny_a.pth")).unwrap();
+    assert_eq!(model.config().form, Form::Reference);
+    assert_eq!(model.config().audio.num_attention_heads, 2);
+    check(&model, "tiny_a_outputs.safetensors", Form::Reference);
+}
+
+#[test]
+fn reference_form_older_weight_norm_layout() {
+    let w = checkpoint::load(&fixture("tiny_b.pth")).unwrap();
+    assert!(w.legacy_weight_norm);
+    let model = EmoFace::from_weights(&w).unwrap();
+    assert_eq!(model.config().audio.num_hidden_layers, 2);
+    check(&model, "tiny_b_outputs.safetensors", Form::Reference);
+}
+
+/// The same weights saved as this project's safetensors with the intended form in the metadata.
+#[test]
+fn intended_form_from_safetensors_metadata() {
+    let w = checkpoint::load(&fixture("tiny_a.pth")).unwrap();
+    let mut config = EmoFace::from_weights(&w).unwrap().config().clone();
+    config.form = Form::Intended;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("intended.safetensors");
+    checkpoint::save_safetensors(&w.tensors(), &config, &path).unwrap();
+    let loaded = checkpoint::load(&path).unwrap();
+    assert_eq!(loaded.source, Source::Safetensors);
+    let model = EmoFace::from_weights(&loaded).unwrap();
+    assert_eq!(model.config(), &config);
+    check(&model, "tiny_a_outputs.safetensors", Form::Intended);
+}
+
+/// `convert`'s round trip: the reference form survives safetensors unchanged.
+#[test]
+fn safetensors_round_trip_keeps_the_reference_outputs() {
+    for (pth, outputs) in [
+        ("tiny_a.pth", "tiny_a_outputs.safetensors"),
+        ("tiny_b.pth", "tiny_b_outputs.safetensors"),
+    ] {
+        let w = checkpoint::load(&fixture(pth)).unwrap();
+        let config = EmoFace::from_weights(&w).unwrap().config().clone();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.safetensors");
+        checkpoint::save_safetensors(&w.tensors(), &config, &path).unwrap();
+        let model = EmoFace::load(&path).unwrap();
+        check(&model, outputs, Form::Reference);
+    }
+}
+
+/// The engine path (Speech, EmotionTrack, normalisation inside) gives the same frames.
+#[test]
+fn engine_matches_for_a_constant_emotion() {
+    use emoface::engine::Engine;
+    let model = EmoFace::load(&fixture("tiny_a.pth")).unwrap();
+    let engine = NeuralEngine::new(model, LongAudio::Exact).unwrap();
+    let case = &cases()[1];
+    let speech = emoface::audio::Speech::from_samples_16k(case.raw.clone()).unwrap();
+    let anim = engine
+        .animate(&speech, &emoface::Emotion::Sad.into())
+        .unwrap();
+    let expected = read("tiny_a_outputs.safetensors")["case1.reference"]
+        .to_vec2::<f32>()
+        .unwrap();
+    assert_eq!(anim.len(), expected.len());
+    for (a, b) in anim.frames().iter().zip(&expected) {
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() <= TOLERANCE);
+        }
+    }
+}
