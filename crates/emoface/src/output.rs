@@ -1,0 +1,111 @@
+//! Every kind of file emoface writes, chosen by the output file's name:
+//!
+//! | extension | [`Output`] |
+//! |---|---|
+//! | `.txt`, `.csv`, `.json` | animation formats ([`crate::formats`]) |
+//! | `.anim`, `.py`, `.ue.csv`, `.arkit.csv`, `.arkit.json` | exports ([`crate::exports`]) |
+//! | `.png`, `.gif`, `.mp4`, `.html` | previews ([`crate::preview`]) |
+//!
+//! Double extensions are matched first, so `out.ue.csv` is the Unreal export and `out.csv` the CSV
+//! animation format.
+
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use crate::animation::Animation;
+use crate::audio::Speech;
+use crate::error::Result;
+use crate::exports::{self, Export};
+use crate::formats::{self, Format};
+use crate::preview::{self, Preview, PreviewOptions};
+
+/// What to write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Output {
+    /// An animation file.
+    Animation(Format),
+    /// A file for another tool.
+    Export(Export),
+    /// A picture, video or player.
+    Preview(Preview),
+}
+
+/// A file name whose extension names no output.
+#[derive(Debug, Error)]
+#[error(
+    "{0}: cannot tell the output format from the file name; use .txt, .csv or .json (animation), .anim, .py, .ue.csv, .arkit.csv or .arkit.json (exports), or .png, .gif, .mp4 or .html (previews)"
+)]
+pub struct UnknownOutput(pub PathBuf);
+
+impl Output {
+    /// Every output extension, without dots, in documentation order.
+    pub fn extensions() -> Vec<&'static str> {
+        Format::ALL
+            .iter()
+            .map(|f| f.extension())
+            .chain(Export::ALL.iter().map(|e| e.extension()))
+            .chain(Preview::ALL.iter().map(|p| p.extension()))
+            .collect()
+    }
+
+    /// The output a file name asks for.
+    pub fn from_path(path: &Path) -> Result<Output, UnknownOutput> {
+        if let Some(e) = Export::from_extension(path) {
+            return Ok(Output::Export(e));
+        }
+        if let Some(p) = Preview::from_extension(path) {
+            return Ok(Output::Preview(p));
+        }
+        Format::from_path(path)
+            .map(Output::Animation)
+            .map_err(|_| UnknownOutput(path.to_path_buf()))
+    }
+
+    /// The output's usual extension, without the dot.
+    pub fn extension(self) -> &'static str {
+        match self {
+            Output::Animation(f) => f.extension(),
+            Output::Export(e) => e.extension(),
+            Output::Preview(p) => p.extension(),
+        }
+    }
+
+    /// Write `anim` to `path`, atomically; previews show and play `speech` when given.
+    pub fn write(
+        self,
+        anim: &Animation,
+        speech: Option<&Speech>,
+        path: &Path,
+        options: &PreviewOptions,
+    ) -> Result<()> {
+        self.write_with_prefix(anim, speech, path, options, formats::TEMP_PREFIX)
+    }
+
+    /// [`Output::write`] with temporary files named `<temp_prefix>XXXXXX.tmp`.
+    pub fn write_with_prefix(
+        self,
+        anim: &Animation,
+        speech: Option<&Speech>,
+        path: &Path,
+        options: &PreviewOptions,
+        temp_prefix: &str,
+    ) -> Result<()> {
+        match self {
+            Output::Animation(f) => formats::write_atomically_with_prefix(
+                path,
+                formats::to_string(anim, f).as_bytes(),
+                temp_prefix,
+            )?,
+            Output::Export(e) => formats::write_atomically_with_prefix(
+                path,
+                exports::to_string(anim, e)?.as_bytes(),
+                temp_prefix,
+            )?,
+            Output::Preview(p) => {
+                preview::write_file_with_prefix(anim, speech, path, p, options, temp_prefix)?
+            }
+        }
+        Ok(())
+    }
+}
