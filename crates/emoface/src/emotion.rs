@@ -223,6 +223,27 @@ impl EmotionTrack {
         Self::timeline(keys)
     }
 
+    /// Add a key after the last one, e.g. a live emotion change. A key at or before the last key's time
+    /// replaces the keys from its time on, so a change is never refused for arriving late.
+    pub fn with_key(mut self, key: EmotionKey) -> Result<Self, EmotionError> {
+        if !(key.time_s.is_finite() && key.time_s >= 0.0) {
+            return Err(EmotionError::Time(key.time_s.to_string()));
+        }
+        self.keys.retain(|k| k.time_s < key.time_s);
+        if self.keys.is_empty() {
+            // The first key holds from the start; keep it so the past frames' weights stay as they were.
+            return Ok(Self {
+                keys: vec![EmotionKey {
+                    time_s: 0.0,
+                    level: key.level,
+                }],
+                ..self
+            });
+        }
+        self.keys.push(key);
+        Ok(self)
+    }
+
     /// Set the cross-fade length in seconds (0 switches at once).
     pub fn with_transition(mut self, transition_s: f64) -> Result<Self, EmotionError> {
         if !(transition_s.is_finite() && transition_s >= 0.0) {

@@ -17,6 +17,8 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+use rand_chacha::ChaCha8Rng;
+
 use super::{BLINK_STREAM, PostError, stage_rng};
 use crate::animation::Animation;
 use crate::rig::Rig;
@@ -113,6 +115,53 @@ pub struct Blink {
     pub gap: usize,
 }
 
+/// The endless sequence of blinks a seed draws, in order: each waits a gap drawn from the log-normal
+/// rate, then blinks for the profile's length. Offline and streaming post-processing walk the same one.
+pub struct Blinks {
+    rng: ChaCha8Rng,
+    settings: BlinkSettings,
+    fps: u32,
+    next_free: usize,
+}
+
+impl Blinks {
+    /// The blinks of `seed`; the settings must be valid.
+    pub fn new(settings: &BlinkSettings, fps: u32, seed: u64) -> Result<Self, PostError> {
+        settings.validate()?;
+        Ok(Self {
+            rng: stage_rng(seed, BLINK_STREAM),
+            settings: settings.clone(),
+            fps,
+            next_free: 0,
+        })
+    }
+}
+
+impl Iterator for Blinks {
+    type Item = Blink;
+
+    fn next(&mut self) -> Option<Blink> {
+        // LogNormal(mu, sigma) as exp(mu + sigma z): rand_distr's LogNormal, without its fallible
+        // constructor (validate has already checked mu and sigma).
+        let z: f64 = self.rng.sample(StandardNormal);
+        let drawn_rate = (self.settings.mu + self.settings.sigma * z).exp();
+        let gap = self.settings.gap_frames(drawn_rate, self.fps);
+        let start = self.next_free.saturating_add(gap);
+        // The profile is never empty, so the walk always moves on.
+        self.next_free = start.saturating_add(self.settings.profile.len());
+        Some(Blink {
+            start,
+            drawn_rate,
+            gap,
+        })
+    }
+}
+
+/// A blink multiplier applied to a blink control: `k = 1` leaves it, `k = 0` shuts the eye.
+pub fn blink_value(value: f32, k: f32) -> f32 {
+    1.0 - (1.0 - value) * k
+}
+
 /// The blinks that start inside a clip of `len` frames at `fps`, in order. The same seed gives the same
 /// schedule, and a shorter clip gets a prefix of a longer clip's schedule.
 pub fn blink_schedule(
@@ -121,28 +170,9 @@ pub fn blink_schedule(
     settings: &BlinkSettings,
     seed: u64,
 ) -> Result<Vec<Blink>, PostError> {
-    settings.validate()?;
-    let mut rng = stage_rng(seed, BLINK_STREAM);
-    let mut blinks = Vec::new();
-    let mut next_free = 0usize;
-    loop {
-        // LogNormal(mu, sigma) as exp(mu + sigma z): rand_distr's LogNormal, without its fallible
-        // constructor (validate has already checked mu and sigma).
-        let z: f64 = rng.sample(StandardNormal);
-        let drawn_rate = (settings.mu + settings.sigma * z).exp();
-        let gap = settings.gap_frames(drawn_rate, fps);
-        let start = next_free.saturating_add(gap);
-        if start >= len {
-            return Ok(blinks);
-        }
-        blinks.push(Blink {
-            start,
-            drawn_rate,
-            gap,
-        });
-        // The profile is never empty, so the walk always moves on.
-        next_free = start.saturating_add(settings.profile.len());
-    }
+    Ok(Blinks::new(settings, fps, seed)?
+        .take_while(|b| b.start < len)
+        .collect())
 }
 
 /// Add blinks to both blink controls of `anim`, at the frames [`blink_schedule`] draws for it.
@@ -159,7 +189,7 @@ pub fn add_blinks(
         // zip stops at the clip's end, which cuts a blink that runs past it.
         for (frame, &k) in frames[blink.start..].iter_mut().zip(&settings.profile) {
             for &column in &columns {
-                frame[column] = 1.0 - (1.0 - frame[column]) * k;
+                frame[column] = blink_value(frame[column], k);
             }
         }
     }

@@ -20,6 +20,8 @@ use std::f64::consts::TAU;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+use rand_chacha::ChaCha8Rng;
+
 use super::{GAZE_STREAM, PostError, stage_rng};
 use crate::animation::Animation;
 use crate::rig::Rig;
@@ -109,6 +111,70 @@ pub struct GazeMove {
     pub to: [f64; 2],
 }
 
+impl GazeMove {
+    /// Where the eyes are `step` frames into this move (1 = its first frame): linear from `from` to
+    /// `to` over `move_frames` frames, then `to` exactly, held.
+    pub fn point_at(&self, step: usize, move_frames: usize) -> [f64; 2] {
+        if step < move_frames {
+            let t = step as f64 / move_frames as f64;
+            [
+                self.from[0] + (self.to[0] - self.from[0]) * t,
+                self.from[1] + (self.to[1] - self.from[1]) * t,
+            ]
+        } else {
+            self.to
+        }
+    }
+}
+
+/// The endless sequence of eye movements a seed draws, in order. Offline and streaming
+/// post-processing walk the same one.
+pub struct GazeMoves {
+    rng: ChaCha8Rng,
+    settings: GazeSettings,
+    current: [f64; 2],
+    next_free: usize,
+}
+
+impl GazeMoves {
+    /// The movements of `seed`; the settings must be valid.
+    pub fn new(settings: &GazeSettings, seed: u64) -> Result<Self, PostError> {
+        settings.validate()?;
+        Ok(Self {
+            rng: stage_rng(seed, GAZE_STREAM),
+            settings: settings.clone(),
+            current: [0.0, 0.0],
+            next_free: 0,
+        })
+    }
+}
+
+impl Iterator for GazeMoves {
+    type Item = GazeMove;
+
+    fn next(&mut self) -> Option<GazeMove> {
+        let s = &self.settings;
+        let interval = self.rng.random_range(s.min_interval..=s.max_interval);
+        let start = self.next_free.saturating_add(interval);
+        let to = if self.rng.random_bool(s.centre_probability) {
+            [0.0, 0.0]
+        } else {
+            let radius = self.rng.random_range(s.min_radius..=s.max_radius);
+            let angle = self.rng.random_range(0.0..TAU);
+            [radius * angle.cos(), radius * angle.sin()]
+        };
+        let from = std::mem::replace(&mut self.current, to);
+        // move_frames >= 1, so the walk always moves on.
+        self.next_free = start.saturating_add(s.move_frames);
+        Some(GazeMove {
+            start,
+            interval,
+            from,
+            to,
+        })
+    }
+}
+
 /// The eye movements that start inside a clip of `len` frames, in order. The same seed gives the same
 /// schedule, and a shorter clip gets a prefix of a longer clip's schedule.
 pub fn gaze_schedule(
@@ -116,34 +182,9 @@ pub fn gaze_schedule(
     settings: &GazeSettings,
     seed: u64,
 ) -> Result<Vec<GazeMove>, PostError> {
-    settings.validate()?;
-    let mut rng = stage_rng(seed, GAZE_STREAM);
-    let mut moves = Vec::new();
-    let mut current = [0.0, 0.0];
-    let mut next_free = 0usize;
-    loop {
-        let interval = rng.random_range(settings.min_interval..=settings.max_interval);
-        let start = next_free.saturating_add(interval);
-        if start >= len {
-            return Ok(moves);
-        }
-        let to = if rng.random_bool(settings.centre_probability) {
-            [0.0, 0.0]
-        } else {
-            let radius = rng.random_range(settings.min_radius..=settings.max_radius);
-            let angle = rng.random_range(0.0..TAU);
-            [radius * angle.cos(), radius * angle.sin()]
-        };
-        moves.push(GazeMove {
-            start,
-            interval,
-            from: current,
-            to,
-        });
-        current = to;
-        // move_frames >= 1, so the walk always moves on.
-        next_free = start.saturating_add(settings.move_frames);
-    }
+    Ok(GazeMoves::new(settings, seed)?
+        .take_while(|m| m.start < len)
+        .collect())
 }
 
 /// Write the gaze that [`gaze_schedule`] draws for `anim` into `CTRL_C_eye-translateX/Y`, replacing what
@@ -165,15 +206,7 @@ pub fn add_gaze(anim: &mut Animation, settings: &GazeSettings, seed: u64) -> Res
         for (offset, frame) in frames[m.start..end].iter_mut().enumerate() {
             let step = offset + 1;
             // The target itself once reached, so a held point is exact, not a rounded interpolation.
-            let point = if step < settings.move_frames {
-                let t = step as f64 / settings.move_frames as f64;
-                [
-                    m.from[0] + (m.to[0] - m.from[0]) * t,
-                    m.from[1] + (m.to[1] - m.from[1]) * t,
-                ]
-            } else {
-                m.to
-            };
+            let point = m.point_at(step, settings.move_frames);
             frame[cx] = point[0] as f32;
             frame[cy] = point[1] as f32;
         }

@@ -19,6 +19,7 @@
 pub mod blink;
 pub mod gaze;
 pub mod savgol;
+pub mod stream;
 
 use std::path::{Path, PathBuf};
 
@@ -29,9 +30,10 @@ use thiserror::Error;
 
 use crate::animation::Animation;
 
-pub use blink::{Blink, BlinkSettings, add_blinks, blink_schedule};
-pub use gaze::{GazeMove, GazeSettings, add_gaze, gaze_schedule};
+pub use blink::{Blink, BlinkSettings, Blinks, add_blinks, blink_schedule, blink_value};
+pub use gaze::{GazeMove, GazeMoves, GazeSettings, add_gaze, gaze_schedule};
 pub use savgol::{SavgolSettings, savgol_coefficients, savgol_filter, smooth};
+pub use stream::PostStream;
 
 /// ChaCha stream of the blink generator.
 const BLINK_STREAM: u64 = 1;

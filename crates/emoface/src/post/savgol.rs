@@ -127,13 +127,17 @@ fn convolve_nearest(x: &[f32], coefficients: &[f64]) -> Vec<f32> {
     };
     let half = coefficients.len() / 2;
     (0..x.len())
-        .map(|i| {
-            let sum: f64 = coefficients
-                .iter()
-                .enumerate()
-                .map(|(j, c)| c * f64::from(x[(i + j).saturating_sub(half).min(last)]))
-                .sum();
-            sum as f32
-        })
+        .map(|i| smooth_point(coefficients, |j| x[(i + j).saturating_sub(half).min(last)]))
         .collect()
+}
+
+/// One smoothed value: the weighted sum of the window, `x(j)` being its `j`-th value. Offline and
+/// streaming smoothing both go through here, so they agree bit for bit.
+pub(super) fn smooth_point(coefficients: &[f64], x: impl Fn(usize) -> f32) -> f32 {
+    let sum: f64 = coefficients
+        .iter()
+        .enumerate()
+        .map(|(j, c)| c * f64::from(x(j)))
+        .sum();
+    sum as f32
 }

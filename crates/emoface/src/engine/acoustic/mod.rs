@@ -25,14 +25,14 @@ pub mod features;
 
 use serde::{Deserialize, Serialize};
 
-use crate::animation::{Animation, FPS};
-use crate::audio::Speech;
+use crate::animation::{Animation, FPS, Frame};
+use crate::audio::{SAMPLE_RATE, Speech, frame_count};
 use crate::emotion::EmotionTrack;
 
-use super::{Engine, EngineError, Progress};
+use super::{Engine, EngineError, EngineStream, Progress};
 use articulation::{Dynamics, Tracker};
 use expression::FaceMap;
-use features::{Analyser, frame_centre};
+use features::{Analyser, WINDOW, frame_centre};
 
 /// User settings of the weights-free engine.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -87,8 +87,8 @@ impl AcousticEngine {
     }
 }
 
-/// Progress is reported every this many frames.
-const PROGRESS_STEP: usize = 600;
+/// Progress is reported every this many samples (one second).
+const PROGRESS_STEP: usize = SAMPLE_RATE as usize;
 
 impl Engine for AcousticEngine {
     fn name(&self) -> &str {
@@ -103,31 +103,140 @@ impl Engine for AcousticEngine {
     ) -> Result<Animation, EngineError> {
         let samples = speech.samples();
         let frames = speech.frame_count();
-        let lead = self.settings.lead_frames;
-        let mut analyser = Analyser::new();
-        let mut tracker = Tracker::default();
-        let mut dynamics = Dynamics::default();
-        // Articulation of frame t + lead drives output frame t; the last frames hold the clip's end. The
-        // trackers run in frame order, so a stream with `lead` frames of look-ahead gives the same output.
-        let mut latest = articulation::REST;
-        let mut analysed = 0;
+        // Offline is the stream fed the whole clip: one code path, so the two cannot drift apart.
+        let mut stream = AcousticStream::new(self, emotion.clone());
         let mut out = Vec::with_capacity(frames);
-        for t in 0..frames {
-            while analysed <= (t + lead).min(frames - 1) {
-                latest = tracker.update(&analyser.analyse(samples, frame_centre(analysed)));
-                analysed += 1;
-            }
-            let articulation = dynamics.step(latest);
-            let weights = emotion.weights_at(t as f64 / f64::from(FPS));
-            out.push(
-                self.face
-                    .frame(&articulation, &weights, self.settings.mouth_gain),
-            );
-            if t % PROGRESS_STEP == 0 {
-                progress(t, frames);
-            }
+        for chunk in samples.chunks(PROGRESS_STEP) {
+            out.extend(stream.push(chunk)?);
+            progress(out.len(), frames);
         }
+        out.extend(stream.finish()?);
         progress(frames, frames);
         Ok(Animation::new(FPS, out))
+    }
+
+    fn stream(&self, emotion: EmotionTrack) -> Result<Box<dyn EngineStream + '_>, EngineError> {
+        Ok(Box::new(AcousticStream::new(self, emotion)))
+    }
+}
+
+/// The weights-free engine on a live stream: 16 kHz samples in, frames out as soon as they are final.
+///
+/// Frame `t` is final once the analysis window of frame `t + lead_frames` has been heard: the look-ahead
+/// is `lead_frames` frames plus half a window (16 ms), and at most one frame more while a frame's
+/// samples arrive. The output equals [`AcousticEngine::animate`] on the whole clip, bit for bit, however
+/// the audio is cut into chunks.
+pub struct AcousticStream<'a> {
+    engine: &'a AcousticEngine,
+    emotion: EmotionTrack,
+    analyser: Analyser,
+    tracker: Tracker,
+    dynamics: Dynamics,
+    latest: articulation::Articulation,
+    /// Samples from absolute index `offset` on.
+    buffer: Vec<f32>,
+    offset: usize,
+    received: usize,
+    analysed: usize,
+    emitted: usize,
+}
+
+impl<'a> AcousticStream<'a> {
+    fn new(engine: &'a AcousticEngine, emotion: EmotionTrack) -> Self {
+        Self {
+            engine,
+            emotion,
+            analyser: Analyser::new(),
+            tracker: Tracker::default(),
+            dynamics: Dynamics::default(),
+            latest: articulation::REST,
+            buffer: Vec::new(),
+            offset: 0,
+            received: 0,
+            analysed: 0,
+            emitted: 0,
+        }
+    }
+
+    /// Analyse frame `k`, in order; windows reaching past the received samples see zeros there.
+    fn analyse_next(&mut self) {
+        let centre = frame_centre(self.analysed) - self.offset as i64;
+        self.latest = self
+            .tracker
+            .update(&self.analyser.analyse(&self.buffer, centre));
+        self.analysed += 1;
+        // Later windows start after this one's: drop what no window needs any more.
+        let keep_from = (frame_centre(self.analysed) - WINDOW as i64 / 2).max(0) as usize;
+        if keep_from > self.offset {
+            let drop = (keep_from - self.offset).min(self.buffer.len());
+            self.buffer.drain(..drop);
+            self.offset += drop;
+        }
+    }
+
+    fn emit(&mut self) -> Frame {
+        let t = self.emitted;
+        let articulation = self.dynamics.step(self.latest);
+        let weights = self.emotion.weights_at(t as f64 / f64::from(FPS));
+        self.emitted += 1;
+        self.engine
+            .face
+            .frame(&articulation, &weights, self.engine.settings.mouth_gain)
+    }
+}
+
+impl EngineStream for AcousticStream<'_> {
+    fn push(&mut self, samples: &[f32]) -> Result<Vec<Frame>, EngineError> {
+        self.buffer.extend_from_slice(samples);
+        self.received += samples.len();
+        let lead = self.engine.settings.lead_frames;
+        // Frames that exist for certain, and frames whose analysis window has been heard whole.
+        let existing = frame_count(self.received);
+        let received = self.received as i64;
+        let heard = |k: usize| frame_centre(k) + WINDOW as i64 / 2 <= received;
+        let mut out = Vec::new();
+        loop {
+            let k = self.emitted + lead;
+            if k >= existing || !heard(k) {
+                break;
+            }
+            while self.analysed <= k {
+                self.analyse_next();
+            }
+            out.push(self.emit());
+        }
+        Ok(out)
+    }
+
+    fn finish(&mut self) -> Result<Vec<Frame>, EngineError> {
+        let frames = frame_count(self.received);
+        let lead = self.engine.settings.lead_frames;
+        let mut out = Vec::new();
+        while self.emitted < frames {
+            // Near the end, frame t + lead does not exist: the clip's last frame drives the rest.
+            let k = (self.emitted + lead).min(frames - 1);
+            while self.analysed <= k {
+                self.analyse_next();
+            }
+            out.push(self.emit());
+        }
+        Ok(out)
+    }
+
+    fn set_emotion(&mut self, emotion: EmotionTrack) {
+        self.emotion = emotion;
+    }
+
+    fn emotion(&self) -> &EmotionTrack {
+        &self.emotion
+    }
+
+    fn frames_out(&self) -> usize {
+        self.emitted
+    }
+
+    fn lookahead_s(&self) -> f64 {
+        self.engine.settings.lead_frames as f64 / f64::from(FPS)
+            + (WINDOW / 2) as f64 / f64::from(SAMPLE_RATE)
     }
 }
