@@ -1,0 +1,144 @@
+//! `emoface serve` and `emoface live`: the service, and live streaming to Unreal over Live Link.
+
+use std::io::Read;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use emoface::engine::{AcousticEngine, Engine};
+use emoface::live_link::LiveLinkSender;
+use emoface::stream::LiveStream;
+use emoface::{EmotionLevel, EmotionTrack};
+use emoface_server::Limits;
+
+use crate::post_args::PostArgs;
+
+#[derive(Args)]
+pub struct ServeArgs {
+    /// Address to listen on; use 0.0.0.0 to accept other machines.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    addr: SocketAddr,
+    /// Largest request body, in megabytes.
+    #[arg(long, default_value_t = 64)]
+    max_body_mb: usize,
+    /// Longest clip or live session, in seconds of audio.
+    #[arg(long, default_value_t = 600.0)]
+    max_clip_s: f64,
+    /// Clips animated at once (more wait, then get 503) [default: twice the cores].
+    #[arg(long)]
+    max_jobs: Option<usize>,
+    /// Live WebSocket sessions at once (more get 503).
+    #[arg(long, default_value_t = 64)]
+    max_sessions: usize,
+    /// Time limit of one HTTP request, in seconds.
+    #[arg(long, default_value_t = 120)]
+    request_timeout_s: u64,
+    /// A live session that sends nothing for this long is closed, in seconds.
+    #[arg(long, default_value_t = 30)]
+    idle_timeout_s: u64,
+}
+
+pub fn serve(args: ServeArgs) -> Result<()> {
+    let defaults = Limits::default();
+    let limits = Limits {
+        max_body_bytes: args.max_body_mb << 20,
+        max_clip_s: args.max_clip_s,
+        max_jobs: args.max_jobs.unwrap_or(defaults.max_jobs).max(1),
+        max_sessions: args.max_sessions.max(1),
+        request_timeout: Duration::from_secs(args.request_timeout_s),
+        idle_timeout: Duration::from_secs(args.idle_timeout_s),
+        ..defaults
+    };
+    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    runtime.block_on(emoface_server::serve(args.addr, emoface_server::default_engine(), limits, |addr| {
+        eprintln!("emoface listening on http://{addr} (POST /v1/animate, WebSocket /v1/stream; Ctrl-C stops)");
+    }))?;
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct LiveArgs {
+    /// Speech clip to play live (any format emoface reads), or - for raw 16 kHz mono s16le PCM on
+    /// standard input (e.g. `arecord -f S16_LE -r 16000 -c 1 -t raw | emoface live - ...`).
+    audio: PathBuf,
+    /// Emotion, e.g. happy or happy:0.6.
+    #[arg(short, long, default_value = "neutral")]
+    emotion: String,
+    /// Live Link Face receiver (Unreal's Live Link source), e.g. 127.0.0.1:11111.
+    #[arg(long, value_name = "ADDR")]
+    live_link: SocketAddr,
+    /// Subject name Unreal shows for this source.
+    #[arg(long, default_value = "emoface")]
+    subject: String,
+    /// Audio chunk size in milliseconds (a file is fed at real-time pace, chunk by chunk).
+    #[arg(long, default_value_t = 10)]
+    chunk_ms: u64,
+    #[command(flatten)]
+    post: PostArgs,
+}
+
+pub fn live(args: LiveArgs) -> Result<()> {
+    let emotion = EmotionTrack::constant(args.emotion.parse::<EmotionLevel>()?);
+    let post = args.post.settings()?;
+    if args.chunk_ms == 0 {
+        bail!("--chunk-ms must be at least 1");
+    }
+    let engine = AcousticEngine::default();
+    let mut sender = LiveLinkSender::new(args.live_link, &args.subject)?;
+    let mut live = LiveStream::new(&engine as &dyn Engine, emotion, &post)?;
+    eprintln!(
+        "streaming to Live Link at {} as \"{}\" (algorithmic latency {:.0} ms)",
+        args.live_link,
+        args.subject,
+        live.latency_s() * 1e3
+    );
+    let chunk = (emoface::audio::SAMPLE_RATE as u64 * args.chunk_ms / 1000) as usize;
+    if args.audio.as_os_str() == "-" {
+        let mut stdin = std::io::stdin().lock();
+        let mut bytes = vec![0u8; chunk * 2];
+        let mut odd: Option<u8> = None;
+        loop {
+            let n = stdin
+                .read(&mut bytes)
+                .context("cannot read audio from standard input")?;
+            if n == 0 {
+                break;
+            }
+            let mut data: Vec<u8> = odd
+                .take()
+                .into_iter()
+                .chain(bytes[..n].iter().copied())
+                .collect();
+            if data.len() % 2 == 1 {
+                odd = data.pop();
+            }
+            let samples: Vec<f32> = data
+                .chunks_exact(2)
+                .map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0)
+                .collect();
+            for f in live.push(&samples)? {
+                sender.send(&f)?;
+            }
+        }
+    } else {
+        let speech = emoface::audio::load(&args.audio)?;
+        let start = Instant::now();
+        for (i, c) in speech.samples().chunks(chunk).enumerate() {
+            // Feed the file as a microphone would: each chunk once its audio has "happened".
+            let due = start + Duration::from_millis(args.chunk_ms * i as u64);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            for f in live.push(c)? {
+                sender.send(&f)?;
+            }
+        }
+    }
+    for f in live.finish()? {
+        sender.send(&f)?;
+    }
+    eprintln!("sent {} frames", sender.frames_sent());
+    Ok(())
+}

@@ -1,0 +1,317 @@
+//! The service on loopback: endpoints, the errors bad requests get, and live streams equal to the
+//! offline pipeline.
+
+use std::net::SocketAddr;
+use std::path::Path;
+use std::time::Duration;
+
+use emoface::engine::{AcousticEngine, Engine};
+use emoface::post::{self, PostSettings};
+use emoface::{Emotion, EmotionTrack, Rig};
+use emoface_server::client::{Reply, request};
+use emoface_server::{Limits, default_engine, router};
+use futures_util::{SinkExt, StreamExt};
+use tokio_tungstenite::tungstenite::Message;
+
+fn speech_bytes() -> Vec<u8> {
+    std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../emoface/tests/fixtures/speech/speech_16k.wav"),
+    )
+    .unwrap()
+}
+
+/// Start the service on an ephemeral loopback port; it lives until the test's runtime ends.
+async fn start(limits: Limits) -> SocketAddr {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move { axum::serve(listener, router(default_engine(), limits)).await });
+    addr
+}
+
+async fn call(addr: SocketAddr, method: &'static str, path: &str, body: Vec<u8>) -> Reply {
+    let path = path.to_string();
+    tokio::task::spawn_blocking(move || request(addr, method, &path, &body))
+        .await
+        .unwrap()
+        .unwrap()
+}
+
+fn error_of(reply: &Reply) -> String {
+    let v: serde_json::Value = serde_json::from_slice(&reply.body)
+        .unwrap_or_else(|_| panic!("not JSON: {}", reply.text()));
+    v["error"]
+        .as_str()
+        .unwrap_or_else(|| panic!("no error field: {v}"))
+        .to_string()
+}
+
+/// The library's offline pipeline, for comparison.
+fn offline(samples: &[f32], emotion: &EmotionTrack, settings: &PostSettings) -> Vec<Vec<f32>> {
+    let speech = emoface::audio::Speech::from_samples_16k(samples.to_vec()).unwrap();
+    let mut anim = AcousticEngine::default().animate(&speech, emotion).unwrap();
+    post::apply(&mut anim, settings).unwrap();
+    anim.frames().iter().map(|f| f.to_vec()).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_and_version_answer() {
+    let addr = start(Limits::default()).await;
+    let r = call(addr, "GET", "/health", vec![]).await;
+    assert_eq!(r.status, 200);
+    assert_eq!(
+        serde_json::from_slice::<serde_json::Value>(&r.body).unwrap()["status"],
+        "ok"
+    );
+    let r = call(addr, "GET", "/version", vec![]).await;
+    let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap();
+    assert_eq!(v["engine"], "acoustic");
+    assert_eq!(v["fps"], 60);
+    let r = call(addr, "GET", "/nope", vec![]).await;
+    assert_eq!(r.status, 404);
+    assert!(error_of(&r).contains("/v1/animate"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_clip_comes_back_as_the_offline_pipeline_animates_it() {
+    let addr = start(Limits::default()).await;
+    let r = call(
+        addr,
+        "POST",
+        "/v1/animate?emotion=happy:0.7&seed=5&format=json",
+        speech_bytes(),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap();
+    let frames: Vec<Vec<f32>> = v["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            f.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect()
+        })
+        .collect();
+    let speech = emoface::audio::decode(speech_bytes(), None).unwrap();
+    let emotion = EmotionTrack::constant("happy:0.7".parse().unwrap());
+    let want = offline(
+        speech.samples(),
+        &emotion,
+        &PostSettings {
+            seed: 5,
+            ..PostSettings::default()
+        },
+    );
+    assert_eq!(frames, want);
+    let r = call(
+        addr,
+        "POST",
+        "/v1/animate?format=txt&blink=false",
+        speech_bytes(),
+    )
+    .await;
+    assert_eq!(r.status, 200);
+    assert_eq!(r.text().lines().count(), want.len());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_requests_get_4xx_with_a_json_error() {
+    let limits = Limits {
+        max_body_bytes: 1 << 20,
+        max_clip_s: 2.0,
+        ..Limits::default()
+    };
+    let addr = start(limits).await;
+    let cases: Vec<(&str, Vec<u8>, u16, &str)> = vec![
+        ("/v1/animate", vec![], 400, "empty"),
+        (
+            "/v1/animate",
+            b"not audio at all, just words".to_vec(),
+            422,
+            "unrecognised",
+        ),
+        (
+            "/v1/animate?emotion=grumpy",
+            speech_bytes(),
+            400,
+            "unknown emotion",
+        ),
+        (
+            "/v1/animate?format=fbx",
+            speech_bytes(),
+            400,
+            "unknown format",
+        ),
+        ("/v1/animate?colour=red", speech_bytes(), 400, "colour"),
+        (
+            "/v1/animate?emotion=happy&timeline=0:sad",
+            speech_bytes(),
+            400,
+            "either",
+        ),
+        ("/v1/animate", vec![0u8; 2 << 20], 413, ""),
+        ("/v1/animate", speech_bytes(), 413, "limit is 2 s"),
+    ];
+    for (path, body, status, needle) in cases {
+        let r = call(addr, "POST", path, body).await;
+        assert_eq!(r.status, status, "{path}: {}", r.text());
+        if !needle.is_empty() {
+            assert!(error_of(&r).contains(needle), "{path}: {}", r.text());
+        }
+    }
+    // The server is still up.
+    assert_eq!(call(addr, "GET", "/health", vec![]).await.status, 200);
+}
+
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn connect(addr: SocketAddr, query: &str) -> Socket {
+    let (socket, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?{query}"))
+        .await
+        .unwrap();
+    socket
+}
+
+async fn next_json(socket: &mut Socket) -> serde_json::Value {
+    loop {
+        match tokio::time::timeout(Duration::from_secs(20), socket.next())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap()
+        {
+            Message::Text(t) => return serde_json::from_str(&t).unwrap(),
+            Message::Close(_) => return serde_json::Value::Null,
+            _ => continue,
+        }
+    }
+}
+
+/// Stream f32 samples in chunks; collect the frames until the server's `end`.
+async fn stream_all(
+    socket: &mut Socket,
+    samples: &[f32],
+    chunk: usize,
+    mut between: impl FnMut(usize) -> Option<String>,
+) -> Vec<Vec<f32>> {
+    let ready = next_json(socket).await;
+    assert_eq!(ready["type"], "ready", "{ready}");
+    for (i, c) in samples.chunks(chunk).enumerate() {
+        if let Some(control) = between(i) {
+            socket.send(Message::Text(control.into())).await.unwrap();
+        }
+        let bytes: Vec<u8> = c.iter().flat_map(|s| s.to_le_bytes()).collect();
+        socket.send(Message::Binary(bytes.into())).await.unwrap();
+    }
+    socket
+        .send(Message::Text(r#"{"type": "end"}"#.into()))
+        .await
+        .unwrap();
+    let mut frames = Vec::new();
+    loop {
+        let m = next_json(socket).await;
+        match m["type"].as_str() {
+            Some("frames") => {
+                assert_eq!(m["first"].as_u64().unwrap() as usize, frames.len());
+                for f in m["frames"].as_array().unwrap() {
+                    frames.push(
+                        f.as_array()
+                            .unwrap()
+                            .iter()
+                            .map(|x| x.as_f64().unwrap() as f32)
+                            .collect(),
+                    );
+                }
+            }
+            Some("end") => {
+                assert_eq!(m["frames"].as_u64().unwrap() as usize, frames.len());
+                return frames;
+            }
+            _ => panic!("unexpected message {m}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_stream_equals_the_offline_pipeline() {
+    let addr = start(Limits::default()).await;
+    let samples = emoface::audio::decode(speech_bytes(), None)
+        .unwrap()
+        .samples()
+        .to_vec();
+    let mut socket = connect(addr, "emotion=sad&encoding=f32&seed=9").await;
+    // 10 ms chunks, as a headset microphone sends them.
+    let frames = stream_all(&mut socket, &samples, 160, |_| None).await;
+    let want = offline(
+        &samples,
+        &EmotionTrack::from(Emotion::Sad),
+        &PostSettings {
+            seed: 9,
+            ..PostSettings::default()
+        },
+    );
+    assert_eq!(frames.len(), want.len());
+    assert!(frames == want, "live frames differ from offline");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_emotion_message_changes_the_face_mid_stream() {
+    let addr = start(Limits::default()).await;
+    let samples = emoface::audio::decode(speech_bytes(), None)
+        .unwrap()
+        .samples()
+        .to_vec();
+    let mut socket = connect(addr, "encoding=f32&blink=false&gaze=false").await;
+    let frames = stream_all(&mut socket, &samples, 1600, |i| {
+        (i == 20).then(|| r#"{"type": "emotion", "emotion": "angry"}"#.to_string())
+    })
+    .await;
+    let brow = Rig::metahuman().column("CTRL_L_brow_down-translateY");
+    assert!(frames[60][brow].abs() < 1e-3, "neutral first");
+    assert!(
+        frames[frames.len() - 1][brow] > 0.5,
+        "angry after the message"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn live_sessions_are_limited_and_bad_messages_are_errors() {
+    let addr = start(Limits {
+        max_sessions: 1,
+        ..Limits::default()
+    })
+    .await;
+    let mut first = connect(addr, "").await;
+    assert_eq!(next_json(&mut first).await["type"], "ready");
+    let second = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream")).await;
+    match second {
+        Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
+            assert_eq!(response.status(), 503)
+        }
+        other => panic!("expected 503, got {other:?}"),
+    }
+    first
+        .send(Message::Text(r#"{"type": "dance"}"#.into()))
+        .await
+        .unwrap();
+    let m = next_json(&mut first).await;
+    assert_eq!(m["type"], "error");
+    assert!(
+        m["error"].as_str().unwrap().contains("bad control message"),
+        "{m}"
+    );
+    drop(first);
+    // The slot comes back once the session has ended.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut again = connect(addr, "emotion=happy").await;
+    assert_eq!(next_json(&mut again).await["type"], "ready");
+    let bad = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?encoding=mp3")).await;
+    assert!(
+        matches!(bad, Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status() == 400)
+    );
+}

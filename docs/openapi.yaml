@@ -1,0 +1,111 @@
+openapi: 3.0.3
+info:
+  title: emoface
+  version: 0.1.0
+  description: |
+    Speech in, MetaHuman face animation out (EmoFace, IEEE VR 2024). `emoface serve` runs this API.
+    Every error is a JSON body `{"error": "..."}` with a 4xx status for bad requests, 503 when the
+    server is at its job or session limit, and 500 only for a fault of the server itself.
+
+    Live streaming is a WebSocket at `GET /v1/stream` (see its description); OpenAPI 3.0 has no way to
+    describe the messages, so they are listed there.
+paths:
+  /health:
+    get:
+      summary: Liveness check
+      responses:
+        "200":
+          description: The server is up
+          content:
+            application/json:
+              schema: { type: object, properties: { status: { type: string, enum: [ok] } }, required: [status] }
+  /version:
+    get:
+      summary: Version and engine
+      responses:
+        "200":
+          description: What this server runs
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [name, version, engine, fps, controls]
+                properties:
+                  name: { type: string, example: emoface }
+                  version: { type: string }
+                  engine: { type: string, example: acoustic }
+                  fps: { type: integer, example: 60 }
+                  controls: { type: integer, example: 174 }
+  /v1/animate:
+    post:
+      summary: Animate a whole clip
+      description: |
+        The body is an audio file: WAV, FLAC, MP3 or Ogg Vorbis at any sample rate. The response is
+        T = floor(seconds * 60) frames of the 174 MetaHuman face-board controls, post-processed
+        (Savitzky-Golay smoothing, blinks, gaze) unless switched off.
+      parameters:
+        - { name: emotion, in: query, schema: { type: string, example: "happy:0.6" }, description: "angry, disgust, fear, happy, neutral, sad, surprise or an id 0-6, optionally :intensity (0-1). Default neutral." }
+        - { name: timeline, in: query, schema: { type: string, example: "0:neutral,1.5:happy:0.8" }, description: "time:emotion[:intensity] keys; not with emotion." }
+        - { name: transition, in: query, schema: { type: number, minimum: 0, default: 0.5 }, description: Fade between timeline keys in seconds }
+        - { name: format, in: query, schema: { type: string, enum: [json, csv, txt], default: json } }
+        - { name: seed, in: query, schema: { type: integer, minimum: 0, default: 0 }, description: Seed of blinks and gaze }
+        - { name: smooth, in: query, schema: { type: boolean, default: true } }
+        - { name: blink, in: query, schema: { type: boolean, default: true } }
+        - { name: gaze, in: query, schema: { type: boolean, default: true } }
+      requestBody:
+        required: true
+        content:
+          application/octet-stream: { schema: { type: string, format: binary } }
+          audio/*: { schema: { type: string, format: binary } }
+      responses:
+        "200":
+          description: The animation
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [fps, controls, frames]
+                properties:
+                  fps: { type: integer, example: 60 }
+                  controls: { type: array, items: { type: string }, minItems: 174, maxItems: 174 }
+                  frames: { type: array, items: { type: array, items: { type: number }, minItems: 174, maxItems: 174 } }
+            text/csv: { schema: { type: string }, example: "time,CTRL_C_eye-translateX,..." }
+            text/plain: { schema: { type: string }, example: "0.000000,0.000000,..." }
+        "400": { $ref: "#/components/responses/Error" }
+        "408": { $ref: "#/components/responses/Error" }
+        "413": { $ref: "#/components/responses/Error" }
+        "422": { $ref: "#/components/responses/Error" }
+        "503": { $ref: "#/components/responses/Error" }
+  /v1/stream:
+    get:
+      summary: Live animation over WebSocket
+      description: |
+        Upgrade to a WebSocket. Query: emotion, transition, seed, smooth, blink, gaze as above, and
+        `encoding` = `s16` (default) or `f32` for the audio.
+        - Server first: `{"type":"ready","fps":60,"sample_rate":16000,"controls":174,"latency_s":0.166}`.
+        - Client binary messages: mono 16 kHz little-endian PCM in the chosen encoding, chunks of any size.
+        - Client text messages: `{"type":"emotion","emotion":"sad:0.5"}` fades to a new emotion from the
+          next frame; `{"type":"end"}` flushes the remaining frames.
+        - Server text messages: `{"type":"frames","first":N,"frames":[[174 numbers],...]}` as frames become
+          final; after `end`, `{"type":"end","frames":T}`; on a problem `{"type":"error","error":"..."}`
+          and the close. A session idle for the idle timeout is closed.
+        The frames equal those of POST /v1/animate on the same audio and settings.
+      parameters:
+        - { name: emotion, in: query, schema: { type: string } }
+        - { name: transition, in: query, schema: { type: number } }
+        - { name: encoding, in: query, schema: { type: string, enum: [s16, f32], default: s16 } }
+        - { name: seed, in: query, schema: { type: integer } }
+        - { name: smooth, in: query, schema: { type: boolean } }
+        - { name: blink, in: query, schema: { type: boolean } }
+        - { name: gaze, in: query, schema: { type: boolean } }
+      responses:
+        "101": { description: Switching to the WebSocket protocol }
+        "400": { $ref: "#/components/responses/Error" }
+        "503": { $ref: "#/components/responses/Error" }
+components:
+  responses:
+    Error:
+      description: A problem with the request, or the server at a limit
+      content:
+        application/json:
+          schema: { type: object, required: [error], properties: { error: { type: string } } }
