@@ -1,17 +1,20 @@
 //! `emoface`: the command-line shell over the emoface library.
 
 mod blink;
+mod live;
+mod model;
+mod outputs;
 mod post_args;
 
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
-use emoface::formats::{self, Format};
-use emoface::{Animation, EmotionLevel, EmotionTrack, Rig};
+use emoface::formats;
+use emoface::{EmotionLevel, EmotionTrack, Rig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use post_args::PostArgs;
@@ -41,7 +44,9 @@ enum Command {
     /// mixes to mono and resamples to 16 kHz. Writes T = floor(seconds * 60) frames. The output format
     /// follows OUT's extension: .txt is the reference EmoFace text format (no header, 174 values a line),
     /// .csv has a header of control names and a time column, .json holds fps, control names and frames;
-    /// `-o -` writes the reference format to standard output. Then the post-processing of the paper runs:
+    /// `-o -` writes the reference format to standard output; the exports and previews of `emoface
+    /// export` and `emoface preview` are written by their extensions too (previews with the speech).
+    /// Then the post-processing of the paper runs:
     /// Savitzky-Golay smoothing, blinks and gaze (each can be turned off or tuned).
     Animate(AnimateArgs),
     /// Apply the post-processing (smoothing, blinks, gaze) to an existing animation file.
@@ -52,8 +57,39 @@ enum Command {
     /// Measure blink behaviour from face landmarks and fit the blink controller's distribution.
     #[command(subcommand)]
     Blink(blink::BlinkCommand),
+    /// Write an animation file for Maya, Unreal or ARKit: `emoface export anim.txt -o face.anim`.
+    ///
+    /// Formats (by OUT's extension, or --to): .anim is Maya's animImportExport ASCII format (one curve
+    /// per face-board attribute, 60 fps), .py a Maya Python script that keys the face board, .ue.csv
+    /// an Unreal CurveTable, .arkit.csv and .arkit.json the 52 ARKit blendshapes with head and eye
+    /// rotations. `animate` and `post` write them too, by the same extensions.
+    Export(outputs::ExportArgs),
+    /// Draw an animation: `emoface preview anim.txt --audio speech.wav -o face.html`.
+    ///
+    /// .png plots the main control curves under the waveform, .gif and .mp4 show a drawn face moved by
+    /// the controls (MP4 with the speech, through ffmpeg), .html is a self-contained player of the face
+    /// and the curves in sync with the speech.
+    Preview(outputs::PreviewArgs),
+    /// Animate many clips from a manifest, in parallel: `emoface batch clips.csv -o out/`.
+    ///
+    /// The manifest (CSV with a header, or JSON Lines) has a row per clip: audio (required), emotion or
+    /// timeline, output name, model, formats (extensions such as txt;anim;html), seed. Items whose
+    /// outputs all exist are skipped, so a run that was stopped goes on where it was; --shard I/N splits
+    /// a manifest across machines. A summary (items, failures with reasons, hours of speech,
+    /// throughput) is printed and written to DIR/batch-summary.json.
+    Batch(outputs::BatchArgs),
     /// List the 174 controls in column order with their region and range.
     Controls,
+    /// Serve emoface over HTTP (POST /v1/animate) and WebSocket (/v1/stream); see docs/openapi.yaml.
+    Serve(live::ServeArgs),
+    /// Stream a clip or live microphone audio through the streaming engine to Unreal over Live Link:
+    /// `emoface live speech.wav --emotion happy --live-link 127.0.0.1:11111`.
+    Live(live::LiveArgs),
+    /// Check an EmoFace checkpoint and write it as safetensors with its form and sizes:
+    /// `emoface convert emoface.pth emoface.safetensors`.
+    Convert(model::ConvertArgs),
+    /// Show a checkpoint's format, form, sizes and parameter count.
+    Inspect(model::InspectArgs),
 }
 
 #[derive(Args)]
@@ -76,7 +112,8 @@ struct AnimateArgs {
     /// Length of the fade between timeline keys, in seconds.
     #[arg(long, default_value_t = emoface::emotion::DEFAULT_TRANSITION_S, value_name = "SECONDS")]
     transition: f64,
-    /// Output file (.txt, .csv, .json), or - for the reference format on standard output.
+    /// Output file: .txt, .csv, .json (animation), .anim, .py, .ue.csv, .arkit.csv, .arkit.json
+    /// (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on standard output.
     #[arg(short, long, value_name = "OUT")]
     output: PathBuf,
     /// Frames the mouth moves ahead of the sound (weights-free engine).
@@ -86,6 +123,8 @@ struct AnimateArgs {
     #[arg(long, default_value_t = AcousticSettings::default().mouth_gain, value_name = "GAIN")]
     mouth_gain: f32,
     #[command(flatten)]
+    model: model::ModelArgs,
+    #[command(flatten)]
     post: PostArgs,
 }
 
@@ -93,7 +132,8 @@ struct AnimateArgs {
 struct PostCommandArgs {
     /// Animation file to process (.txt, .csv or .json).
     input: PathBuf,
-    /// Output file (.txt, .csv, .json), or - for the reference format on standard output.
+    /// Output file: .txt, .csv, .json (animation), .anim, .py, .ue.csv, .arkit.csv, .arkit.json
+    /// (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on standard output.
     #[arg(short, long, value_name = "OUT")]
     output: PathBuf,
     #[command(flatten)]
@@ -109,7 +149,14 @@ fn main() -> ExitCode {
         Command::Animate(args) => animate(args),
         Command::Post(args) => post(args),
         Command::Blink(cmd) => blink::run(cmd),
+        Command::Export(args) => outputs::export(args),
+        Command::Preview(args) => outputs::preview(args),
+        Command::Batch(args) => outputs::batch(args, &outputs::batch_engine),
         Command::Controls => controls(),
+        Command::Serve(args) => live::serve(args),
+        Command::Live(args) => live::live(args),
+        Command::Convert(args) => model::convert(args),
+        Command::Inspect(args) => model::inspect(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -135,26 +182,6 @@ fn one_line(e: &anyhow::Error) -> String {
     line
 }
 
-/// The output format, checked before any work so that a bad name fails fast.
-fn output_format(path: &Path) -> Result<Format> {
-    if path == Path::new("-") {
-        return Ok(Format::Reference);
-    }
-    Ok(Format::from_path(path)?)
-}
-
-fn write_output(anim: &Animation, path: &Path, format: Format) -> Result<()> {
-    if path == Path::new("-") {
-        let mut out = std::io::stdout().lock();
-        out.write_all(formats::to_string(anim, format).as_bytes())
-            .and_then(|()| out.flush())
-            .context("cannot write to standard output")?;
-    } else {
-        formats::write_file(anim, path, format)?;
-    }
-    Ok(())
-}
-
 fn emotion_track(args: &AnimateArgs) -> Result<EmotionTrack> {
     let track = match &args.emotion_timeline {
         Some(keys) => EmotionTrack::parse_timeline(keys)?,
@@ -164,13 +191,16 @@ fn emotion_track(args: &AnimateArgs) -> Result<EmotionTrack> {
 }
 
 fn animate(args: AnimateArgs) -> Result<()> {
-    let format = output_format(&args.output)?;
+    let format = outputs::output_kind(&args.output)?;
     let emotion = emotion_track(&args)?;
     let post = args.post.settings()?;
-    let engine = AcousticEngine::new(AcousticSettings {
-        lead_frames: args.lead_frames,
-        mouth_gain: args.mouth_gain,
-    })?;
+    let engine: Box<dyn Engine> = match model::engine(&args.model)? {
+        Some(neural) => neural,
+        None => Box::new(AcousticEngine::new(AcousticSettings {
+            lead_frames: args.lead_frames,
+            mouth_gain: args.mouth_gain,
+        })?),
+    };
     let speech = emoface::audio::load(&args.audio)?;
 
     let bar = (speech.duration_s() >= PROGRESS_MIN_S).then(|| {
@@ -192,15 +222,15 @@ fn animate(args: AnimateArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     emoface::post::apply(&mut anim, &post)?;
-    write_output(&anim, &args.output, format)
+    outputs::write_output(&anim, Some(&speech), &args.output, format)
 }
 
 fn post(args: PostCommandArgs) -> Result<()> {
-    let format = output_format(&args.output)?;
+    let format = outputs::output_kind(&args.output)?;
     let settings = args.post.settings()?;
     let mut anim = formats::read_file(&args.input)?;
     emoface::post::apply(&mut anim, &settings)?;
-    write_output(&anim, &args.output, format)
+    outputs::write_output(&anim, None, &args.output, format)
 }
 
 fn controls() -> Result<()> {

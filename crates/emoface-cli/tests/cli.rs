@@ -1,27 +1,14 @@
 //! End-to-end runs of the `emoface` binary on real (synthesised) speech and on bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+
+use common::{emoface, fixture, stderr};
+
+use std::path::Path;
+use std::process::Command;
 
 const CONTROLS: usize = 174;
 const JAW: usize = 4;
-
-fn fixture(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../emoface/tests/fixtures")
-        .join(path)
-}
-
-fn emoface(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_emoface"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
 
 /// Sample count and rate of a PCM WAV file, read from its header here rather than by the code under test.
 fn wav_samples(path: &Path) -> (usize, usize) {
@@ -467,5 +454,100 @@ fn a_fitted_blink_settings_file_changes_the_blink_rate() {
     assert!(
         fitted > 2 * default,
         "{fitted} blinks with the fitted rate vs {default}"
+    );
+}
+
+#[test]
+fn serve_answers_on_loopback_and_stops_gracefully_on_sigterm() {
+    use std::io::{BufRead, BufReader};
+    /// Kills the server if the test fails before it stops it, so no process outlives the test.
+    struct Server(std::process::Child);
+    impl Drop for Server {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut server = Server(
+        Command::new(env!("CARGO_BIN_EXE_emoface"))
+            .args(["serve", "--addr", "127.0.0.1:0"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let child = &mut server.0;
+    let mut line = String::new();
+    BufReader::new(child.stderr.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr: std::net::SocketAddr = line
+        .split("http://")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let reply = emoface_server::client::request(addr, "GET", "/health", &[]).unwrap();
+    assert_eq!(reply.status, 200);
+    let clip = std::fs::read(fixture("speech/speech_16k.wav")).unwrap();
+    let reply =
+        emoface_server::client::request(addr, "POST", "/v1/animate?format=txt&emotion=sad", &clip)
+            .unwrap();
+    assert_eq!(reply.status, 200);
+    let (n, _) = wav_samples(&fixture("speech/speech_16k.wav"));
+    assert_eq!(reply.text().lines().count(), n * 60 / 16000);
+    // SIGTERM: the server finishes and exits cleanly.
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert!(child.wait().unwrap().success());
+}
+
+#[test]
+fn live_streams_a_clip_to_live_link_over_udp() {
+    let receiver = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    receiver
+        .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .unwrap();
+    let addr = receiver.local_addr().unwrap().to_string();
+    let audio = fixture("speech/speech_de_16k.wav");
+    let child = Command::new(env!("CARGO_BIN_EXE_emoface"))
+        .args([
+            "live",
+            audio.to_str().unwrap(),
+            "--emotion",
+            "happy",
+            "--live-link",
+            &addr,
+            "--chunk-ms",
+            "20",
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (n, _) = wav_samples(&audio);
+    let expected = n * 60 / 16000;
+    let mut buf = [0u8; 2048];
+    let mut frames = Vec::new();
+    while frames.len() < expected {
+        let (len, _) = receiver.recv_from(&mut buf).unwrap();
+        // Frame number: after version (4), device id (37), name length (4) and name.
+        let name_len = i32::from_be_bytes(buf[41..45].try_into().unwrap()) as usize;
+        let at = 45 + name_len;
+        frames.push(i32::from_be_bytes(buf[at..at + 4].try_into().unwrap()));
+        assert_eq!(buf[at + 16], 61);
+        assert_eq!(len, at + 17 + 61 * 4);
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        frames,
+        (0..expected as i32).collect::<Vec<_>>(),
+        "every frame once, in order"
     );
 }

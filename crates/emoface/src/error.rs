@@ -12,9 +12,17 @@ pub enum Error {
     #[error(transparent)]
     Engine(#[from] crate::engine::EngineError),
     #[error(transparent)]
+    Export(#[from] crate::exports::ExportError),
+    #[error(transparent)]
     Format(#[from] crate::formats::FormatError),
     #[error(transparent)]
+    Output(#[from] crate::output::UnknownOutput),
+    #[error(transparent)]
+    LiveLink(#[from] crate::live_link::LiveLinkError),
+    #[error(transparent)]
     Post(#[from] crate::post::PostError),
+    #[error(transparent)]
+    Preview(#[from] crate::preview::PreviewError),
 }
 
 /// Result with the library's [`Error`].

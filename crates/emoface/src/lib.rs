@@ -11,14 +11,21 @@
 //! [`rig`] is the one place that knows the 174 columns; everything else asks it.
 
 pub mod animation;
+pub mod arkit;
 pub mod audio;
+pub mod batch;
 pub mod blink_stats;
 pub mod emotion;
 pub mod engine;
 pub mod error;
+pub mod exports;
 pub mod formats;
+pub mod live_link;
+pub mod output;
 pub mod post;
+pub mod preview;
 pub mod rig;
+pub mod stream;
 
 pub use animation::{Animation, FPS, Frame};
 pub use emotion::{Emotion, EmotionLevel, EmotionTrack};

@@ -5,17 +5,22 @@ pub mod acoustic;
 
 use thiserror::Error;
 
-use crate::animation::Animation;
+use crate::animation::{Animation, Frame};
 use crate::audio::Speech;
 use crate::emotion::EmotionTrack;
 
-pub use acoustic::{AcousticEngine, AcousticSettings};
+pub use acoustic::{AcousticEngine, AcousticSettings, AcousticStream};
 
 /// A problem inside an engine.
 #[derive(Debug, Error)]
 pub enum EngineError {
     #[error("invalid engine settings: {0}")]
     Settings(String),
+    /// The engine could not run (a model it cannot use, an input it cannot take).
+    #[error("{0}")]
+    Run(String),
+    #[error("the {0} engine cannot stream")]
+    NoStreaming(String),
 }
 
 /// Called with (frames done, frames in all) while an engine works; for progress bars.
@@ -38,4 +43,31 @@ pub trait Engine {
     fn animate(&self, speech: &Speech, emotion: &EmotionTrack) -> Result<Animation, EngineError> {
         self.animate_with_progress(speech, emotion, &mut |_, _| {})
     }
+
+    /// Start a live stream. Engines that need the whole clip say so with [`EngineError::NoStreaming`].
+    fn stream(&self, emotion: EmotionTrack) -> Result<Box<dyn EngineStream + '_>, EngineError> {
+        let _ = emotion;
+        Err(EngineError::NoStreaming(self.name().to_string()))
+    }
+}
+
+/// A live stream: 16 kHz mono samples in, in chunks of any size; frames out as soon as they are final.
+pub trait EngineStream: Send {
+    /// Add samples; returns the frames that became final, in order.
+    fn push(&mut self, samples: &[f32]) -> Result<Vec<Frame>, EngineError>;
+
+    /// The audio has ended: the remaining frames, up to `T = floor(samples / 16000 * 60)` in all.
+    fn finish(&mut self) -> Result<Vec<Frame>, EngineError>;
+
+    /// Replace the emotion track from the next frame on (times stay those of the whole stream).
+    fn set_emotion(&mut self, emotion: EmotionTrack);
+
+    /// The emotion track in use.
+    fn emotion(&self) -> &EmotionTrack;
+
+    /// Frames emitted so far.
+    fn frames_out(&self) -> usize;
+
+    /// Algorithmic look-ahead in seconds: how much later audio a frame waits for.
+    fn lookahead_s(&self) -> f64;
 }

@@ -173,8 +173,21 @@ pub fn write_file(anim: &Animation, path: &Path, format: Format) -> Result<(), F
     write_atomically(path, to_string(anim, format).as_bytes())
 }
 
+/// Name prefix of the temporary files of [`write_atomically`].
+pub const TEMP_PREFIX: &str = ".emoface-";
+
 /// Write bytes to `path` through a temporary file in the same directory and a rename.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
+    write_atomically_with_prefix(path, bytes, TEMP_PREFIX)
+}
+
+/// [`write_atomically`] with a temporary file named `<temp_prefix>XXXXXX.tmp`, so that a caller can
+/// tell its own leftovers (after a kill) from other processes' files.
+pub fn write_atomically_with_prefix(
+    path: &Path,
+    bytes: &[u8],
+    temp_prefix: &str,
+) -> Result<(), FormatError> {
     // tempfile's errors repeat the temporary file's path; report the bare OS error against the path the
     // user named.
     let err = |e: std::io::Error| FormatError::Write {
@@ -186,11 +199,19 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
         _ => Path::new("."),
     };
     let mut tmp = tempfile::Builder::new()
-        .prefix(".emoface-")
+        .prefix(temp_prefix)
         .suffix(".tmp")
         .tempfile_in(dir)
         .map_err(err)?;
     tmp.write_all(bytes).map_err(err)?;
+    // Temporary files are private (0600); an output file is an ordinary one.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .map_err(err)?;
+    }
     tmp.as_file().sync_all().map_err(err)?;
     tmp.persist(path).map_err(|e| err(e.error))?;
     Ok(())
