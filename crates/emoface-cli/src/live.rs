@@ -58,6 +58,19 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     Ok(())
 }
 
+/// Play a finished animation to a Live Link receiver at 60 fps.
+pub fn play(anim: &emoface::Animation, addr: SocketAddr, subject: &str) -> Result<()> {
+    let mut sender = LiveLinkSender::new(addr, subject)?;
+    eprintln!(
+        "playing {:.1} s to Live Link at {addr} as \"{subject}\"",
+        anim.duration_s()
+    );
+    for frame in anim.frames() {
+        sender.send_paced(frame)?;
+    }
+    Ok(())
+}
+
 #[derive(Args)]
 pub struct LiveArgs {
     /// Speech clip to play live (any format emoface reads), or - for raw 16 kHz mono s16le PCM on

@@ -114,14 +114,21 @@ struct AnimateArgs {
     transition: f64,
     /// Output file: .txt, .csv, .json (animation), .anim, .py, .ue.csv, .arkit.csv, .arkit.json
     /// (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on standard output.
-    #[arg(short, long, value_name = "OUT")]
-    output: PathBuf,
+    #[arg(short, long, value_name = "OUT", required_unless_present = "live_link")]
+    output: Option<PathBuf>,
     /// Frames the mouth moves ahead of the sound (weights-free engine).
     #[arg(long, default_value_t = AcousticSettings::default().lead_frames, value_name = "FRAMES")]
     lead_frames: usize,
     /// Scale of speech motion (weights-free engine); 1 is as designed.
     #[arg(long, default_value_t = AcousticSettings::default().mouth_gain, value_name = "GAIN")]
     mouth_gain: f32,
+    /// Also play the animation in real time to a Live Link Face receiver (Unreal's Live Link source),
+    /// e.g. 127.0.0.1:11111; -o may then be left out.
+    #[arg(long, value_name = "ADDR")]
+    live_link: Option<std::net::SocketAddr>,
+    /// Subject name Unreal shows for the Live Link source.
+    #[arg(long, default_value = "emoface", value_name = "NAME")]
+    live_link_subject: String,
     #[command(flatten)]
     model: model::ModelArgs,
     #[command(flatten)]
@@ -191,7 +198,11 @@ fn emotion_track(args: &AnimateArgs) -> Result<EmotionTrack> {
 }
 
 fn animate(args: AnimateArgs) -> Result<()> {
-    let format = outputs::output_kind(&args.output)?;
+    let format = args
+        .output
+        .as_deref()
+        .map(outputs::output_kind)
+        .transpose()?;
     let emotion = emotion_track(&args)?;
     let post = args.post.settings()?;
     let engine: Box<dyn Engine> = match model::engine(&args.model)? {
@@ -222,7 +233,13 @@ fn animate(args: AnimateArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     emoface::post::apply(&mut anim, &post)?;
-    outputs::write_output(&anim, Some(&speech), &args.output, format)
+    if let (Some(path), Some(format)) = (&args.output, format) {
+        outputs::write_output(&anim, Some(&speech), path, format)?;
+    }
+    if let Some(addr) = args.live_link {
+        live::play(&anim, addr, &args.live_link_subject)?;
+    }
+    Ok(())
 }
 
 fn post(args: PostCommandArgs) -> Result<()> {

@@ -532,9 +532,21 @@ fn live_streams_a_clip_to_live_link_over_udp() {
         .unwrap();
     let (n, _) = wav_samples(&audio);
     let expected = n * 60 / 16000;
+    let frames = live_link_frames(&receiver, expected);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        frames,
+        (0..expected as i32).collect::<Vec<_>>(),
+        "every frame once, in order"
+    );
+}
+
+/// Frame numbers of the next `count` Live Link packets, checking each packet's length.
+fn live_link_frames(receiver: &std::net::UdpSocket, count: usize) -> Vec<i32> {
     let mut buf = [0u8; 2048];
     let mut frames = Vec::new();
-    while frames.len() < expected {
+    while frames.len() < count {
         let (len, _) = receiver.recv_from(&mut buf).unwrap();
         // Frame number: after version (4), device id (37), name length (4) and name.
         let name_len = i32::from_be_bytes(buf[41..45].try_into().unwrap()) as usize;
@@ -543,11 +555,36 @@ fn live_streams_a_clip_to_live_link_over_udp() {
         assert_eq!(buf[at + 16], 61);
         assert_eq!(len, at + 17 + 61 * 4);
     }
+    frames
+}
+
+#[test]
+fn animate_plays_a_clip_to_live_link_in_real_time() {
+    let receiver = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    receiver
+        .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .unwrap();
+    let addr = receiver.local_addr().unwrap().to_string();
+    let audio = fixture("speech/speech_de_16k.wav");
+    let start = std::time::Instant::now();
+    let child = Command::new(env!("CARGO_BIN_EXE_emoface"))
+        .args([
+            "animate",
+            audio.to_str().unwrap(),
+            "--emotion",
+            "sad",
+            "--live-link",
+            &addr,
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (n, _) = wav_samples(&audio);
+    let expected = n * 60 / 16000;
+    let frames = live_link_frames(&receiver, expected);
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    assert_eq!(
-        frames,
-        (0..expected as i32).collect::<Vec<_>>(),
-        "every frame once, in order"
-    );
+    assert_eq!(frames, (0..expected as i32).collect::<Vec<_>>());
+    // Paced at 60 fps: the last frame cannot leave before (T - 1) / 60 s.
+    assert!(start.elapsed().as_secs_f64() >= (expected - 1) as f64 / 60.0);
 }
