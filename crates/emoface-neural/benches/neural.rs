@@ -5,16 +5,19 @@
 //! RAYON_NUM_THREADS=2 cargo bench -p emoface-neural --bench neural -- /tmp/emoface_base/base.pth [SECONDS...]
 //! ```
 //!
-//! Each length runs in a fresh process on each side (this binary with `--one`, and
-//! scripts/bench_neural_torch.py), so that peak memory is that length's. GFLOP/s count the
-//! multiply-adds each side performs (torch also computes the Audio2Rig query and key projections,
-//! which the reference form never needs) against the f32 matmul peak each side measures here.
+//! Each length runs in a fresh process per engine (this binary with `--one`, once in exact f32 and
+//! once in bf16 where the CPU has AMX, and scripts/bench_neural_torch.py), so that peak memory is
+//! that length's. GFLOP/s count the multiply-adds each side performs (torch also computes the
+//! Audio2Rig query and key projections, which the reference form never needs; this engine folds
+//! the value path's two products into one) against the f32 matmul peak each side measures here.
+//! The last columns are the bf16 output's distance from the f32 output (max and mean absolute,
+//! over all 174 values of all frames, before post-processing).
 
 use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use emoface_neural::{EmoFace, EmoFaceConfig};
+use emoface_neural::{EmoFace, EmoFaceConfig, Precision};
 
 type Error = Box<dyn std::error::Error>;
 
@@ -23,8 +26,10 @@ fn main() -> Result<(), Error> {
         .skip(1)
         .filter(|a| a != "--bench")
         .collect();
-    if args.first().map(String::as_str) == Some("--one") {
-        return one(&args[1], args[2].parse()?);
+    match args.first().map(String::as_str) {
+        Some("--one") => return one(&args[1], args[2].parse()?, precision(&args[3])?),
+        Some("--distance") => return distance(&args[1], args[2].parse()?),
+        _ => {}
     }
     let Some(model) = args.first() else {
         return Err("usage: neural MODEL.pth [SECONDS...]".into());
@@ -46,59 +51,112 @@ fn main() -> Result<(), Error> {
         "matmul peak (2048^3 f32): candle {rust_peak:.0} GFLOP/s, torch {}",
         torch_peak.map_or("n/a".into(), |p| format!("{p:.0} GFLOP/s"))
     );
+    let bf16 = emoface_neural::amx_available();
     println!(
-        "{:>6} | {:>9} {:>7} {:>9} | {:>9} {:>7} {:>9} | {:>6}",
-        "audio", "rust", "GFLOP/s", "peak MB", "torch", "GFLOP/s", "peak MB", "torch/rust"
+        "{:>6} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>9} {:>9}",
+        "audio",
+        "f32",
+        "GFLOP/s",
+        "peak MB",
+        "bf16",
+        "peak MB",
+        "torch",
+        "GFLOP/s",
+        "peak MB",
+        "torch/f32",
+        "torch/bf16",
+        "bf16 max",
+        "bf16 mean"
     );
-    for s in lengths {
-        let exe = std::env::current_exe()?;
-        let out = Command::new(exe)
-            .args(["--one", model, &s.to_string()])
-            .output()?;
-        let r: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| {
+    let exe = std::env::current_exe()?;
+    let run = |args: &[&str]| -> Result<serde_json::Value, Error> {
+        let out = Command::new(&exe).args(args).output()?;
+        serde_json::from_slice(&out.stdout).map_err(|e| {
             format!(
-                "rust run failed: {e}: {}",
+                "{args:?} failed: {e}: {}",
                 String::from_utf8_lossy(&out.stderr)
             )
-        })?;
-        let rt = r["time_s"].as_f64().unwrap_or(f64::NAN);
+            .into()
+        })
+    };
+    let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    for s in lengths {
+        let secs = s.to_string();
+        let f = run(&["--one", model, &secs, "f32"])?;
+        let (b, d) = if bf16 {
+            (
+                run(&["--one", model, &secs, "bf16"])?,
+                run(&["--distance", model, &secs])?,
+            )
+        } else {
+            (serde_json::Value::Null, serde_json::Value::Null)
+        };
         let (rf, tf) = flops(&config, s);
-        let t = torch(model, s, false).ok();
-        let tt = t
-            .as_ref()
-            .and_then(|j| j["time_s"].as_f64())
-            .unwrap_or(f64::NAN);
-        let tm = t
-            .as_ref()
-            .and_then(|j| j["peak_rss_mb"].as_f64())
-            .unwrap_or(f64::NAN);
+        let t = torch(model, s, false).unwrap_or(serde_json::Value::Null);
+        let (ft, bt, tt) = (num(&f, "time_s"), num(&b, "time_s"), num(&t, "time_s"));
         println!(
-            "{:>5}s | {:>8.3}s {:>7.0} {:>9.0} | {:>8.3}s {:>7.0} {:>9.0} | {:>6.2}x",
+            "{:>5}s | {:>7.3}s {:>7.0} {:>8.0} | {:>7.3}s {:>8.0} | {:>7.3}s {:>7.0} {:>8.0} | {:>8.2}x {:>9.2}x | {:>9.2e} {:>9.2e}",
             s,
-            rt,
-            rf / rt / 1e9,
-            r["peak_rss_mb"].as_f64().unwrap_or(f64::NAN),
+            ft,
+            rf / ft / 1e9,
+            num(&f, "peak_rss_mb"),
+            bt,
+            num(&b, "peak_rss_mb"),
             tt,
             tf / tt / 1e9,
-            tm,
-            tt / rt
+            num(&t, "peak_rss_mb"),
+            tt / ft,
+            tt / bt,
+            num(&d, "max_abs"),
+            num(&d, "mean_abs"),
         );
     }
     Ok(())
 }
 
-/// One length in this process: best of a few runs, then the process's peak RSS.
-fn one(model: &str, seconds: f64) -> Result<(), Error> {
-    let model = EmoFace::load(Path::new(model))?;
+fn precision(name: &str) -> Result<Precision, Error> {
+    match name {
+        "f32" => Ok(Precision::F32),
+        "bf16" => Ok(Precision::Bf16),
+        _ => Err(format!("unknown precision {name}").into()),
+    }
+}
+
+/// Normalised speech-like samples and one emotion per frame.
+fn input(seconds: f64) -> (Vec<f32>, Vec<emoface::emotion::EmotionWeights>) {
     let n = (seconds * 16_000.0) as usize;
     let samples: Vec<f32> = (0..n)
         .map(|i| ((i as f32) * 0.013).sin() + 0.3 * ((i as f32) * 0.0007).cos())
         .collect();
-    let x = emoface::audio::normalise(&samples);
     let weights = vec![
         emoface::EmotionLevel::full(emoface::Emotion::Sad).weights();
         emoface::audio::frame_count(n)
     ];
+    (emoface::audio::normalise(&samples), weights)
+}
+
+/// The bf16 output's distance from the f32 output.
+fn distance(model: &str, seconds: f64) -> Result<(), Error> {
+    let (x, weights) = input(seconds);
+    let exact = EmoFace::load_with(Path::new(model), Precision::F32)?.forward(&x, &weights)?;
+    let fast = EmoFace::load_with(Path::new(model), Precision::Bf16)?.forward(&x, &weights)?;
+    let d = (exact - fast)?.abs()?.flatten_all()?;
+    println!(
+        "{}",
+        serde_json::json!({
+            "max_abs": d.max(0)?.to_scalar::<f32>()?,
+            "mean_abs": d.mean(0)?.to_scalar::<f32>()?,
+        })
+    );
+    Ok(())
+}
+
+/// One length in this process: best of a few runs, then the process's peak RSS.
+fn one(model: &str, seconds: f64, precision: Precision) -> Result<(), Error> {
+    let t0 = Instant::now();
+    let model = EmoFace::load_with(Path::new(model), precision)?;
+    let load_s = t0.elapsed().as_secs_f64();
+    let (x, weights) = input(seconds);
     let runs = if seconds <= 10.0 { 3 } else { 1 };
     let mut best = f64::INFINITY;
     for _ in 0..runs {
@@ -108,7 +166,7 @@ fn one(model: &str, seconds: f64) -> Result<(), Error> {
     }
     println!(
         "{}",
-        serde_json::json!({"time_s": best, "peak_rss_mb": peak_rss_mb()})
+        serde_json::json!({"time_s": best, "load_s": load_s, "peak_rss_mb": peak_rss_mb()})
     );
     Ok(())
 }

@@ -4,7 +4,8 @@
 //! - Reference form: the reference feeds a batch-first `(1, T, d)` tensor to this sequence-first
 //!   module, so each frame is a sequence of one token. Softmax over one key is 1, so attention is
 //!   exactly its value path: `out_proj(v_proj(x))`, with `v_proj` rows `2d..3d` of `in_proj_weight`.
-//!   The query and key projections are never computed.
+//!   The query and key projections are never computed, and the two linear maps of the value path
+//!   are folded into one at load (their product in f64, rounded once).
 //! - Intended form: attention across all frames.
 
 use candle_core::Tensor;
@@ -12,57 +13,72 @@ use candle_core::Tensor;
 use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::config::{EmoFaceConfig, Form};
-use crate::nn::{LayerNorm, Linear, attention};
+use crate::nn::{Activation, LayerNorm, Linear, Precision, attention};
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
+/// The self-attention block up to its output projection.
+enum SelfAttention {
+    /// Reference form: `out_proj(v_proj(x))` as one layer.
+    Value(Linear),
+    /// Intended form: `q` (scaled), `k`, `v` as one layer, then `out_proj`.
+    Full {
+        qkv: Linear,
+        out: Linear,
+        heads: usize,
+    },
+}
+
 struct Layer {
-    /// `q`, `k` only in the intended form.
-    qk: Option<(Linear, Linear)>,
-    v: Linear,
-    out: Linear,
+    attention: SelfAttention,
     norm1: LayerNorm,
     linear1: Linear,
     linear2: Linear,
     norm2: LayerNorm,
-    heads: usize,
 }
 
 impl Layer {
-    fn load(s: &Scope, c: &EmoFaceConfig) -> Result<Self> {
+    fn load(s: &Scope, c: &EmoFaceConfig, p: Precision) -> Result<Self> {
         let d = c.d_model;
         let a = s.pp("self_attn");
         let w = a.get("in_proj_weight", &[3 * d, d])?;
         let b = a.get("in_proj_bias", &[3 * d])?;
         let part = |i: usize| Linear::new(&w.narrow(0, i * d, d)?, Some(b.narrow(0, i * d, d)?));
-        let qk = match c.form {
-            Form::Reference => None,
-            Form::Intended => Some((part(0)?, part(1)?)),
+        let out = Linear::load(&a.pp("out_proj"), d, d)?;
+        let attention = match c.form {
+            Form::Reference => SelfAttention::Value(part(2)?.then(&out)?.pack(p)?),
+            Form::Intended => SelfAttention::Full {
+                qkv: Linear::concat(&[
+                    part(0)?.scaled(((d / c.heads) as f64).powf(-0.5))?,
+                    part(1)?,
+                    part(2)?,
+                ])?
+                .pack(p)?,
+                out: out.pack(p)?,
+                heads: c.heads,
+            },
         };
         Ok(Self {
-            qk,
-            v: part(2)?,
-            out: Linear::load(&a.pp("out_proj"), d, d)?,
+            attention,
             norm1: LayerNorm::load(&s.pp("norm1"), d, c.layer_norm_eps)?,
-            linear1: Linear::load(&s.pp("linear1"), d, c.ffn_dim)?,
-            linear2: Linear::load(&s.pp("linear2"), c.ffn_dim, d)?,
+            linear1: Linear::load(&s.pp("linear1"), d, c.ffn_dim)?.pack(p)?,
+            linear2: Linear::load(&s.pp("linear2"), c.ffn_dim, d)?.pack(p)?,
             norm2: LayerNorm::load(&s.pp("norm2"), d, c.layer_norm_eps)?,
-            heads: c.heads,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let v = self.v.forward(x)?;
-        let a = match &self.qk {
-            None => v,
-            Some((q, k)) => {
-                let scale = ((x.dim(1)? / self.heads) as f64).powf(-0.5);
-                attention(&(q.forward(x)? * scale)?, &k.forward(x)?, &v, self.heads)?
+        let a = match &self.attention {
+            SelfAttention::Value(vo) => vo.forward(x)?,
+            SelfAttention::Full { qkv, out, heads } => {
+                out.forward(&attention(&qkv.forward(x)?, *heads)?)?
             }
         };
-        let x = self.norm1.forward(&(x + self.out.forward(&a)?)?)?;
-        let f = self.linear2.forward(&self.linear1.forward(&x)?.relu()?)?;
-        self.norm2.forward(&(x + f)?)
+        let x = self.norm1.forward_residual(&a, x)?;
+        let f = self
+            .linear2
+            .forward(&self.linear1.forward_act(&x, Activation::Relu)?)?;
+        self.norm2.forward_residual(&f, &x)
     }
 }
 
@@ -71,10 +87,10 @@ pub struct Audio2Rig {
 }
 
 impl Audio2Rig {
-    pub fn load(s: &Scope, c: &EmoFaceConfig) -> Result<Self> {
+    pub fn load(s: &Scope, c: &EmoFaceConfig, p: Precision) -> Result<Self> {
         Ok(Self {
             layers: (0..c.layers)
-                .map(|i| Layer::load(&s.pp("layers").pp(i), c))
+                .map(|i| Layer::load(&s.pp("layers").pp(i), c, p))
                 .collect::<Result<_>>()?,
         })
     }

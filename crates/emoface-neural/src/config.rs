@@ -102,7 +102,9 @@ impl Wav2Vec2Config {
         }
         check_heads("audio encoder", self.hidden_size, self.num_attention_heads)?;
         if self.num_conv_pos_embedding_groups == 0
-            || self.hidden_size % self.num_conv_pos_embedding_groups != 0
+            || !self
+                .hidden_size
+                .is_multiple_of(self.num_conv_pos_embedding_groups)
         {
             return Err(NeuralError::Config(format!(
                 "positional conv groups {} do not divide the hidden size {}",
@@ -221,7 +223,7 @@ impl EmoFaceConfig {
 }
 
 fn check_heads(what: &str, width: usize, heads: usize) -> Result<(), NeuralError> {
-    if heads == 0 || width % heads != 0 {
+    if heads == 0 || !width.is_multiple_of(heads) {
         return Err(NeuralError::Config(format!(
             "{what}: {heads} attention heads do not divide the width {width} \
              (without metadata the rule is width / 64 heads)"

@@ -101,15 +101,15 @@ impl NeuralEngine {
             for (i, row) in frames.iter().enumerate() {
                 let f = start + i;
                 let mut w = 1.0;
-                if let Some((a, b)) = fade_in {
-                    if f < b {
-                        w *= raised_cosine(f, a, b);
-                    }
+                if let Some((a, b)) = fade_in
+                    && f < b
+                {
+                    w *= raised_cosine(f, a, b);
                 }
-                if let Some((a, b)) = fade_out {
-                    if f >= a {
-                        w *= 1.0 - raised_cosine(f, a, b);
-                    }
+                if let Some((a, b)) = fade_out
+                    && f >= a
+                {
+                    w *= 1.0 - raised_cosine(f, a, b);
                 }
                 for (o, &v) in out[f].iter_mut().zip(row) {
                     *o += w * v;

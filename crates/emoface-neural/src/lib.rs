@@ -10,10 +10,14 @@ pub mod audio2rig;
 pub mod audio_encoder;
 pub mod checkpoint;
 pub mod config;
+mod cpu;
 pub mod emotion_encoder;
 pub mod engine;
 pub mod model;
 mod nn;
+
+pub use cpu::amx_available;
+pub use nn::Precision;
 
 use std::path::PathBuf;
 

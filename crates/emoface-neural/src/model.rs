@@ -17,12 +17,13 @@ use crate::audio2rig::Audio2Rig;
 use crate::checkpoint::{self, Weights};
 use crate::config::{CONTROLS, EmoFaceConfig, Form};
 use crate::emotion_encoder::EmotionEncoder;
-use crate::nn::Linear;
+use crate::nn::{Linear, Precision};
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
 pub struct EmoFace {
     config: EmoFaceConfig,
+    precision: Precision,
     audio_encoder: Wav2Vec2,
     in_fn: Linear,
     /// `pos_encoder.pe` rows as stored (`(max_len, 1, d)` in the reference), if the file has them.
@@ -33,28 +34,40 @@ pub struct EmoFace {
 }
 
 impl EmoFace {
-    /// Load a checkpoint (`.pth` or `.safetensors`), checking every tensor.
+    /// Load a checkpoint (`.pth` or `.safetensors`), checking every tensor; exact f32.
     pub fn load(path: &Path) -> Result<Self> {
-        Self::from_weights(&checkpoint::load(path)?)
+        Self::load_with(path, Precision::F32)
+    }
+
+    /// [`EmoFace::load`] with the weight products in `precision`.
+    pub fn load_with(path: &Path, precision: Precision) -> Result<Self> {
+        Self::from_weights_with(&checkpoint::load(path)?, precision)
     }
 
     /// Build from weights; the config is the one they record, else inferred from their shapes.
     pub fn from_weights(w: &Weights) -> Result<Self> {
+        Self::from_weights_with(w, Precision::F32)
+    }
+
+    pub fn from_weights_with(w: &Weights, precision: Precision) -> Result<Self> {
         let config = match &w.config {
             Some(c) => c.clone(),
             None => EmoFaceConfig::infer(w)?,
         };
-        Self::with_config(w, config)
+        Self::with_config(w, config, precision)
     }
 
     /// Build with an explicit config (e.g. to read reference weights as the intended form).
-    pub fn with_config(w: &Weights, config: EmoFaceConfig) -> Result<Self> {
+    ///
+    /// On the CPU the weights are packed for this crate's kernels (see `cpu`); weights that
+    /// track gradients, or live on another device, stay candle tensors and run on candle's ops.
+    pub fn with_config(w: &Weights, config: EmoFaceConfig, precision: Precision) -> Result<Self> {
         config.validate()?;
         let root = w.pp("");
         let c = &config;
         let h = c.audio.hidden_size;
         let d = c.d_model;
-        let audio_encoder = Wav2Vec2::load(&root.pp("audio_encoder"), &c.audio)?;
+        let audio_encoder = Wav2Vec2::load(&root.pp("audio_encoder"), &c.audio, precision)?;
         // Training-only (SpecAugment): present in every wav2vec 2.0 state_dict, unused here.
         if let Some(t) = w.get_optional("audio_encoder.masked_spec_embed") {
             check_shape("audio_encoder.masked_spec_embed", &t, &[h])?;
@@ -72,12 +85,13 @@ impl EmoFace {
         }
         let model = Self {
             audio_encoder,
-            in_fn: Linear::load(&root.pp("in_fn"), h, d)?,
+            in_fn: Linear::load(&root.pp("in_fn"), h, d)?.pack(precision)?,
             pe: pe.map(|t| t.squeeze(1)).transpose()?,
             emotion: EmotionEncoder::load(&root, c.emotion_dim, d)?,
-            encoder: Audio2Rig::load(&root.pp("encoder"), c)?,
-            out_fn: Linear::load(&root.pp("out_fn"), d, CONTROLS)?,
+            encoder: Audio2Rig::load(&root.pp("encoder"), c, precision)?,
+            out_fn: Linear::load(&root.pp("out_fn"), d, CONTROLS)?.pack(precision)?,
             config,
+            precision,
         };
         w.finish()?;
         Ok(model)
@@ -85,6 +99,10 @@ impl EmoFace {
 
     pub fn config(&self) -> &EmoFaceConfig {
         &self.config
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// Fewest samples the conv stack accepts (400 at 16 kHz, 25 ms, for the base stack).

@@ -1,16 +1,122 @@
-//! The building blocks shared by the components: linear layers, layer norm, attention.
+//! The building blocks shared by the components: linear layers, layer norm, attention, convs.
+//!
+//! Every block runs on [`crate::cpu`]'s kernels when its tensors are contiguous f32 on the CPU and
+//! track no gradient (inference), and on candle's differentiable ops otherwise (CUDA, training).
+//! Both paths compute the same function; `tests/parity.rs` checks each against PyTorch.
+//!
+//! Time-major layout throughout: a sequence is `(frames, channels)`, so that a conv's im2col matrix
+//! is a strided view of its input.
 
-use candle_core::{D, Tensor};
+use std::sync::Arc;
+
+use candle_core::{CpuStorage, D, DType, Device, Storage, Tensor};
 
 use crate::NeuralError;
 use crate::checkpoint::Scope;
+use crate::cpu::{self, MatMut, MatRef, Packed};
+
+pub use crate::cpu::Precision;
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
-/// `y = x W^T + b`, with `W^T` stored contiguous so that every product is a plain GEMM.
+/// Runs `f` on the data of `ts` when the kernels of [`crate::cpu`] may run on them.
+fn on_cpu<R>(ts: &[&Tensor], f: impl FnOnce(&[&[f32]]) -> R) -> Option<R> {
+    if ts
+        .iter()
+        .any(|t| t.track_op() || t.dtype() != DType::F32 || !t.device().is_cpu())
+    {
+        return None;
+    }
+    let guards: Vec<_> = ts.iter().map(|t| t.storage_and_layout()).collect();
+    let mut slices = Vec::with_capacity(ts.len());
+    for (storage, layout) in &guards {
+        let Storage::Cpu(CpuStorage::F32(v)) = &**storage else {
+            return None;
+        };
+        let (start, end) = layout.contiguous_offsets()?;
+        slices.push(&v[start..end]);
+    }
+    Some(f(&slices))
+}
+
+fn cpu_tensor(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
+    Ok(Tensor::from_vec(data, (rows, cols), &Device::Cpu)?)
+}
+
+/// A weight matrix `(in, out)`: as candle holds it, or packed for [`crate::cpu`]'s kernels.
+#[derive(Clone, Debug)]
+enum Matrix {
+    Tensor(Tensor),
+    Packed(Arc<Packed>),
+}
+
+impl Matrix {
+    /// Packed when the kernels will read it: an f32 CPU tensor that tracks no gradient.
+    fn pack(t: Tensor, precision: Precision) -> Result<Self> {
+        let (k, n) = t.dims2()?;
+        let packed = on_cpu(&[&t], |d| Packed::new(MatRef::rows(d[0], k, n), precision));
+        Ok(match packed {
+            Some(p) => Matrix::Packed(Arc::new(p.map_err(NeuralError::Config)?)),
+            None => Matrix::Tensor(t),
+        })
+    }
+
+    fn tensor(&self) -> Result<&Tensor> {
+        match self {
+            Matrix::Tensor(t) => Ok(t),
+            Matrix::Packed(_) => Err(NeuralError::Config(
+                "a packed weight cannot be changed after loading".into(),
+            )),
+        }
+    }
+
+    fn cols(&self) -> Result<usize> {
+        Ok(match self {
+            Matrix::Tensor(t) => t.dim(1)?,
+            Matrix::Packed(p) => p.n(),
+        })
+    }
+}
+
+/// `x` as contiguous f32 CPU data the kernels can read (a packed weight lives on the CPU).
+fn host(x: &Tensor) -> Result<Tensor> {
+    Ok(x.to_device(&Device::Cpu)?
+        .to_dtype(DType::F32)?
+        .detach()
+        .contiguous()?)
+}
+
+/// The non-linearity applied after a block, fused into it on the CPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    None,
+    /// torch's exact (erf) GELU.
+    Gelu,
+    Relu,
+}
+
+impl Activation {
+    fn apply_cpu(self, y: &mut [f32]) {
+        match self {
+            Activation::None => {}
+            Activation::Gelu => cpu::gelu(y),
+            Activation::Relu => cpu::relu(y),
+        }
+    }
+
+    fn apply(self, y: Tensor) -> Result<Tensor> {
+        Ok(match self {
+            Activation::None => y,
+            Activation::Gelu => y.gelu_erf()?,
+            Activation::Relu => y.relu()?,
+        })
+    }
+}
+
+/// `y = x W^T + b`, with `W^T` stored `(in, out)` so that every product is a plain GEMM.
 #[derive(Clone, Debug)]
 pub struct Linear {
-    wt: Tensor,
+    wt: Matrix,
     b: Option<Tensor>,
 }
 
@@ -22,29 +128,120 @@ impl Linear {
         Self::new(&w, Some(b))
     }
 
+    /// From torch's `(out, in)` weight.
     pub fn new(w: &Tensor, b: Option<Tensor>) -> Result<Self> {
+        Self::from_transposed(w.t()?.contiguous()?, b)
+    }
+
+    /// From `W^T`, `(in, out)`.
+    pub fn from_transposed(wt: Tensor, b: Option<Tensor>) -> Result<Self> {
         Ok(Self {
-            wt: w.t()?.contiguous()?,
+            wt: Matrix::Tensor(wt.contiguous()?),
             b,
         })
     }
 
+    /// The layer ready for inference: its weight packed for the CPU kernels when they will run it.
+    pub fn pack(self, precision: Precision) -> Result<Self> {
+        Ok(match self.wt {
+            Matrix::Tensor(t) => Self {
+                wt: Matrix::pack(t, precision)?,
+                b: self.b,
+            },
+            Matrix::Packed(_) => self,
+        })
+    }
+
+    /// Several layers that read the same input as one, outputs side by side: one larger GEMM.
+    pub fn concat(parts: &[Linear]) -> Result<Self> {
+        let wts = parts
+            .iter()
+            .map(|p| p.wt.tensor())
+            .collect::<Result<Vec<_>>>()?;
+        let bs: Option<Vec<&Tensor>> = parts.iter().map(|p| p.b.as_ref()).collect();
+        Self::from_transposed(
+            Tensor::cat(&wts, 1)?,
+            bs.map(|bs| Tensor::cat(&bs, 0)).transpose()?,
+        )
+    }
+
+    /// `self` then `next`, as one layer: `(x A + a) B + b = x (A B) + (a B + b)`, the product taken
+    /// in f64 so that the folded weights are the exact ones rounded once.
+    pub fn then(&self, next: &Linear) -> Result<Self> {
+        let f64 = |t: &Tensor| t.to_dtype(DType::F64);
+        let (a, b) = (f64(self.wt.tensor()?)?, f64(next.wt.tensor()?)?);
+        let wt = a.matmul(&b)?.to_dtype(DType::F32)?;
+        let bias = match (&self.b, &next.b) {
+            (None, nb) => nb.clone(),
+            (Some(sb), nb) => {
+                let folded = f64(sb)?.unsqueeze(0)?.matmul(&b)?.squeeze(0)?;
+                let folded = match nb {
+                    Some(nb) => (folded + f64(nb)?)?,
+                    None => folded,
+                };
+                Some(folded.to_dtype(DType::F32)?)
+            }
+        };
+        Self::from_transposed(wt, bias)
+    }
+
+    /// The layer with its weights and bias multiplied by `s`: `s (x W^T + b)`.
+    pub fn scaled(&self, s: f64) -> Result<Self> {
+        Self::from_transposed(
+            (self.wt.tensor()? * s)?,
+            self.b.as_ref().map(|b| b * s).transpose()?,
+        )
+    }
+
     /// `x` of `(rows, in)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = x.matmul(&self.wt)?;
-        Ok(match &self.b {
-            Some(b) => y.broadcast_add(b)?,
-            None => y,
-        })
+        self.forward_act(x, Activation::None)
+    }
+
+    pub fn forward_act(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
+        let (rows, in_dim) = x.dims2()?;
+        let out_dim = self.wt.cols()?;
+        match &self.wt {
+            Matrix::Packed(w) => {
+                let x = host(x)?;
+                let b = self.b.as_ref().map(host).transpose()?;
+                let mut inputs = vec![&x];
+                inputs.extend(b.as_ref());
+                let y = on_cpu(&inputs, |s| {
+                    let mut y = vec![0f32; rows * out_dim];
+                    if let Some(b) = s.get(1) {
+                        cpu::fill_rows(&mut y, b);
+                    }
+                    cpu::matmul_packed(
+                        MatMut::rows(&mut y, rows, out_dim),
+                        MatRef::rows(s[0], rows, in_dim),
+                        w,
+                        s.len() > 1,
+                    );
+                    act.apply_cpu(&mut y);
+                    y
+                })
+                .ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))?;
+                cpu_tensor(y, rows, out_dim)
+            }
+            Matrix::Tensor(wt) => {
+                let y = x.matmul(wt)?;
+                let y = match &self.b {
+                    Some(b) => y.broadcast_add(b)?,
+                    None => y,
+                };
+                act.apply(y)
+            }
+        }
     }
 }
 
-/// LayerNorm over the last dimension.
+/// LayerNorm over the last dimension (biased variance, as torch).
 #[derive(Clone, Debug)]
 pub struct LayerNorm {
     w: Tensor,
     b: Tensor,
-    eps: f32,
+    eps: f64,
 }
 
 impl LayerNorm {
@@ -52,41 +249,284 @@ impl LayerNorm {
         Ok(Self {
             w: s.get("weight", &[dim])?,
             b: s.get("bias", &[dim])?,
-            eps: eps as f32,
+            eps,
         })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(candle_nn::ops::layer_norm(
-            &x.contiguous()?,
-            &self.w,
-            &self.b,
-            self.eps,
-        )?)
+        self.norm(x, None)
+    }
+
+    /// `LayerNorm(x + residual)`, the post-LN sublayer's end, in one pass on the CPU.
+    pub fn forward_residual(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
+        self.norm(x, Some(residual))
+    }
+
+    fn norm(&self, x: &Tensor, residual: Option<&Tensor>) -> Result<Tensor> {
+        let x = x.contiguous()?;
+        let residual = residual.map(Tensor::contiguous).transpose()?;
+        let (rows, dim) = x.dims2()?;
+        let mut inputs = vec![&self.w, &self.b, &x];
+        inputs.extend(residual.as_ref());
+        let fast = on_cpu(&inputs, |s| {
+            let mut y = s[2].to_vec();
+            cpu::layer_norm(
+                &mut y,
+                s.get(3).copied().unwrap_or(&[]),
+                s[0],
+                s[1],
+                self.eps as f32,
+            );
+            y
+        });
+        if let Some(y) = fast {
+            return cpu_tensor(y, rows, dim);
+        }
+        let x = match &residual {
+            Some(r) => (x + r)?,
+            None => x,
+        };
+        let mean = x.mean_keepdim(D::Minus1)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
+        Ok(normed.broadcast_mul(&self.w)?.broadcast_add(&self.b)?)
     }
 }
 
-/// Rows of queries per attention block: bounds the score matrix to `QUERY_BLOCK x T` per head.
-const QUERY_BLOCK: usize = 1024;
-
-/// Multi-head scaled dot-product attention over time, no mask. `q`, `k`, `v` are `(T, heads * hd)`;
-/// `q` must already carry the `hd^-0.5` scale.
-pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, heads: usize) -> Result<Tensor> {
-    let (t, width) = q.dims2()?;
+/// Multi-head scaled dot-product attention over time, no mask. `qkv` is `(T, 3 * width)`, rows of
+/// `[q | k | v]`, `q` already scaled by `head_dim^-0.5`; the result is `(T, width)`.
+pub fn attention(qkv: &Tensor, heads: usize) -> Result<Tensor> {
+    let qkv = qkv.contiguous()?;
+    let (t, width3) = qkv.dims2()?;
+    let width = width3 / 3;
     let hd = width / heads;
+    if let Some(y) = on_cpu(&[&qkv], |s| cpu::attention(s[0], t, heads, hd)) {
+        return cpu_tensor(y, t, width);
+    }
     let mut out = Vec::with_capacity(heads);
     for h in 0..heads {
-        let qh = q.narrow(1, h * hd, hd)?;
-        let kt = k.narrow(1, h * hd, hd)?.t()?.contiguous()?;
-        let vh = v.narrow(1, h * hd, hd)?.contiguous()?;
-        let mut blocks = Vec::with_capacity(t.div_ceil(QUERY_BLOCK));
-        for start in (0..t).step_by(QUERY_BLOCK) {
-            let len = QUERY_BLOCK.min(t - start);
-            let scores = qh.narrow(0, start, len)?.contiguous()?.matmul(&kt)?;
-            let p = candle_nn::ops::softmax_last_dim(&scores)?;
-            blocks.push(p.matmul(&vh)?);
-        }
-        out.push(Tensor::cat(&blocks, 0)?);
+        let part = |i: usize| qkv.narrow(1, i * width + h * hd, hd);
+        let scores = part(0)?.matmul(&part(1)?.t()?)?;
+        let p = candle_nn::ops::softmax(&scores, D::Minus1)?;
+        out.push(p.matmul(&part(2)?)?);
     }
     Ok(Tensor::cat(&out, D::Minus1)?)
+}
+
+/// Conv1d without padding or bias, time-major: `(L, in)` to `(L_out, out)`, `L_out = (L - k) /
+/// stride + 1`. The weight is stored as `(k * in, out)`, row `j * in + c` holding tap `j` of
+/// input channel `c`, so output frame `i` is input rows `i * stride .. i * stride + k`, read as
+/// one row of `k * in` values, times that matrix.
+#[derive(Clone, Debug)]
+pub struct Conv {
+    wk: Matrix,
+    c_in: usize,
+    kernel: usize,
+    stride: usize,
+}
+
+impl Conv {
+    /// From torch's `(out, in, k)` weight.
+    pub fn new(w: &Tensor, stride: usize, precision: Precision) -> Result<Self> {
+        let (c_out, c_in, kernel) = w.dims3()?;
+        let wk = w
+            .permute((2, 1, 0))?
+            .reshape((kernel * c_in, c_out))?
+            .contiguous()?;
+        Ok(Self {
+            wk: Matrix::pack(wk, precision)?,
+            c_in,
+            kernel,
+            stride,
+        })
+    }
+
+    pub fn kernel(&self) -> usize {
+        self.kernel
+    }
+
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// Output frames for `len` input frames (`len >= kernel`).
+    pub fn out_len(&self, len: usize) -> usize {
+        (len - self.kernel) / self.stride + 1
+    }
+
+    pub fn forward_act(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
+        let (len, c_in) = x.dims2()?;
+        let c_out = self.wk.cols()?;
+        let (k, s) = (self.kernel, self.stride);
+        if len < k || c_in != self.c_in {
+            return Err(NeuralError::Config(format!(
+                "conv of kernel {k} over {c_in} channels for {} channels, {len} frames",
+                self.c_in
+            )));
+        }
+        let l_out = self.out_len(len);
+        match &self.wk {
+            Matrix::Packed(w) => {
+                let x = host(x)?;
+                let y = on_cpu(&[&x], |d| {
+                    let mut y = vec![0f32; l_out * c_out];
+                    cpu::matmul_packed(
+                        MatMut::rows(&mut y, l_out, c_out),
+                        MatRef::new(d[0], l_out, k * c_in, s * c_in, 1),
+                        w,
+                        false,
+                    );
+                    act.apply_cpu(&mut y);
+                    y
+                })
+                .ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))?;
+                cpu_tensor(y, l_out, c_out)
+            }
+            Matrix::Tensor(wk) => {
+                let w = wk.reshape((k, c_in, c_out))?.permute((2, 1, 0))?;
+                let y = x.t()?.unsqueeze(0)?.conv1d(&w.contiguous()?, 0, s, 1, 1)?;
+                act.apply(y.squeeze(0)?.t()?)
+            }
+        }
+    }
+}
+
+/// wav2vec 2.0's positional embedding: a grouped conv over time with `kernel / 2` zero padding on
+/// both sides (an even kernel gives one frame too many, which is dropped), plus bias, then GELU;
+/// `(T, C)` to `(T, C)`. The weight is stored per group as [`Conv`]'s, `(groups, k * cg, cg)`.
+#[derive(Clone, Debug)]
+pub struct GroupedConv {
+    /// `(groups, k * cg, cg)` as a tensor, or one packed matrix per group.
+    wk: GroupWeights,
+    b: Tensor,
+    channels: usize,
+    kernel: usize,
+    groups: usize,
+}
+
+#[derive(Clone, Debug)]
+enum GroupWeights {
+    Tensor(Tensor),
+    Packed(Vec<Arc<Packed>>),
+}
+
+impl GroupedConv {
+    /// From torch's `(C, C / groups, k)` weight and `(C)` bias.
+    pub fn new(w: &Tensor, b: Tensor, groups: usize, precision: Precision) -> Result<Self> {
+        let (c, cg, kernel) = w.dims3()?;
+        let wk = w
+            .reshape((groups, c / groups, cg, kernel))?
+            .permute((0, 3, 2, 1))?
+            .reshape((groups, kernel * cg, c / groups))?
+            .contiguous()?;
+        let packed = (0..groups)
+            .map(|g| match Matrix::pack(wk.get(g)?, precision)? {
+                Matrix::Packed(p) => Ok(Some(p)),
+                Matrix::Tensor(_) => Ok(None),
+            })
+            .collect::<Result<Option<Vec<_>>>>()?;
+        Ok(Self {
+            wk: packed.map_or(GroupWeights::Tensor(wk), GroupWeights::Packed),
+            b,
+            channels: c,
+            kernel,
+            groups,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (t, c) = x.dims2()?;
+        if c != self.channels {
+            return Err(NeuralError::Config(format!(
+                "positional conv over {} channels given {c}",
+                self.channels
+            )));
+        }
+        let (g, k) = (self.groups, self.kernel);
+        let cg = c / g;
+        let pad = k / 2;
+        match &self.wk {
+            GroupWeights::Packed(ws) => {
+                let (x, b) = (host(x)?, host(&self.b)?);
+                let y = on_cpu(&[&x, &b], |d| {
+                    let mut y = vec![0f32; t * c];
+                    cpu::fill_rows(&mut y, d[1]);
+                    let mut xg = vec![0f32; (t + 2 * pad) * cg];
+                    for (gi, w) in ws.iter().enumerate() {
+                        for (row, src) in xg[pad * cg..]
+                            .chunks_exact_mut(cg)
+                            .zip(d[0].chunks_exact(c))
+                        {
+                            row.copy_from_slice(&src[gi * cg..(gi + 1) * cg]);
+                        }
+                        // Straight into this group's columns of the output, on top of the bias.
+                        cpu::matmul_packed(
+                            MatMut::new(&mut y[gi * cg..], t, cg, c),
+                            MatRef::new(&xg, t, k * cg, cg, 1),
+                            w,
+                            true,
+                        );
+                    }
+                    cpu::gelu(&mut y);
+                    y
+                })
+                .ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))?;
+                cpu_tensor(y, t, c)
+            }
+            GroupWeights::Tensor(wk) => {
+                let w = wk
+                    .reshape((g, k, cg, cg))?
+                    .permute((0, 3, 2, 1))?
+                    .reshape((c, cg, k))?
+                    .contiguous()?;
+                let y = x.t()?.unsqueeze(0)?.conv1d(&w, pad, 1, 1, g)?;
+                let y = y.narrow(2, 0, t)?.squeeze(0)?.t()?;
+                Ok(y.broadcast_add(&self.b)?.gelu_erf()?)
+            }
+        }
+    }
+}
+
+/// `gelu((x - mean) * scale + shift)` per channel of time-major `x`: wav2vec 2.0's layer-0
+/// GroupNorm (one group per channel) with its statistics given, then the layer's GELU.
+pub fn channel_norm_gelu(
+    x: &Tensor,
+    mean: &Tensor,
+    scale: &Tensor,
+    shift: &Tensor,
+) -> Result<Tensor> {
+    let x = x.contiguous()?;
+    let (rows, c) = x.dims2()?;
+    let fast = on_cpu(&[&x, mean, scale, shift], |d| {
+        let mut y = d[0].to_vec();
+        for row in y.chunks_exact_mut(c) {
+            for (((v, &m), &s), &b) in row.iter_mut().zip(d[1]).zip(d[2]).zip(d[3]) {
+                *v = (*v - m) * s + b;
+            }
+        }
+        cpu::gelu(&mut y);
+        y
+    });
+    if let Some(y) = fast {
+        return cpu_tensor(y, rows, c);
+    }
+    Ok(x.broadcast_sub(mean)?
+        .broadcast_mul(scale)?
+        .broadcast_add(shift)?
+        .gelu_erf()?)
+}
+
+/// Per-column sums and sums of squares of `(rows, C)` in f64.
+pub fn column_moments(x: &Tensor, sum: &mut [f64], sq: &mut [f64]) -> Result<()> {
+    let c = sum.len();
+    let v = x.flatten_all()?.to_vec1::<f32>()?;
+    for row in v.chunks_exact(c) {
+        for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
+            let v = f64::from(v);
+            *s += v;
+            *q += v * v;
+        }
+    }
+    Ok(())
 }

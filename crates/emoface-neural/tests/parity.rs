@@ -144,3 +144,52 @@ fn engine_matches_for_a_constant_emotion() {
         }
     }
 }
+
+/// The same weights as variables (as training holds them): every block then runs on candle's
+/// differentiable ops instead of this crate's CPU kernels, and must give the same outputs; and a
+/// gradient must reach every parameter the forward reads.
+#[test]
+fn differentiable_path_matches_and_reaches_every_parameter() {
+    use candle_core::Var;
+    let w = checkpoint::load(&fixture("tiny_a.pth")).unwrap();
+    let reference = EmoFace::from_weights(&w).unwrap().config().clone();
+    let vars: HashMap<String, Var> = w
+        .tensors()
+        .into_iter()
+        .map(|(k, t)| (k.to_string(), Var::from_tensor(t).unwrap()))
+        .collect();
+    let tensors = vars
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect();
+    let w = checkpoint::Weights::from_tensors(tensors, Source::Safetensors, None).unwrap();
+    for form in [Form::Reference, Form::Intended] {
+        let config = emoface_neural::EmoFaceConfig {
+            form,
+            ..reference.clone()
+        };
+        let model =
+            EmoFace::with_config(&w, config, emoface_neural::Precision::F32).unwrap();
+        check(&model, "tiny_a_outputs.safetensors", form);
+        let case = &cases()[2];
+        let y = model
+            .forward(&emoface::audio::normalise(&case.raw), &case.weights)
+            .unwrap();
+        let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        // Not read by the forward: SpecAugment's mask vector (training only) and the stored
+        // positional table (a buffer, not a parameter).
+        let unused = ["audio_encoder.masked_spec_embed", "pos_encoder.pe"];
+        // The frozen conv feature extractor passes its output on as data, without a graph.
+        let frozen = "audio_encoder.feature_extractor.";
+        for (name, var) in &vars {
+            if unused.contains(&name.as_str()) || name.starts_with(frozen) {
+                continue;
+            }
+            let g = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("{}: no gradient for {name}", form.name()));
+            let norm: f32 = g.sqr().unwrap().sum_all().unwrap().to_scalar().unwrap();
+            assert!(norm.is_finite(), "{name}: gradient {norm}");
+        }
+    }
+}

@@ -173,10 +173,10 @@ fn decode_mono(
             Err(e) => return Err(decode_error(&e)),
         }
     }
-    if decoded_packets == 0 {
-        if let Some(e) = first_failure {
-            return Err(decode_error(&e));
-        }
+    if decoded_packets == 0
+        && let Some(e) = first_failure
+    {
+        return Err(decode_error(&e));
     }
     match rate {
         Some(rate) => Ok((mono, rate)),

@@ -33,7 +33,7 @@ impl Default for SavgolSettings {
 impl SavgolSettings {
     /// Check that the filter is defined: an odd window larger than the order.
     pub fn validate(&self) -> Result<(), PostError> {
-        if self.window % 2 == 0 {
+        if self.window.is_multiple_of(2) {
             return Err(PostError::EvenWindow {
                 window: self.window,
             });

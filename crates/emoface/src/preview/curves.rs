@@ -133,34 +133,34 @@ pub fn png_bytes(anim: &Animation, speech: Option<&Speech>) -> Result<Vec<u8>, P
         ))?;
         let areas = body.split_evenly((panels, 1));
         let mut areas = areas.iter();
-        if let Some(speech) = speech {
-            if let Some(area) = areas.next() {
-                let env = envelope(speech, duration, 1200);
-                let peak = env
-                    .iter()
-                    .fold(0.0f32, |m, &(lo, hi)| m.max(-lo).max(hi))
-                    .max(1e-6);
-                let mut chart = ChartBuilder::on(area)
-                    .margin(6)
-                    .x_label_area_size(22)
-                    .y_label_area_size(60)
-                    .caption("speech", ("sans-serif", 16))
-                    .build_cartesian_2d(0.0..duration, -1.0f64..1.0f64)?;
-                chart
-                    .configure_mesh()
-                    .disable_mesh()
-                    .y_labels(3)
-                    .label_style(("sans-serif", 12))
-                    .draw()?;
-                let n = env.len() as f64;
-                chart.draw_series(env.iter().enumerate().map(|(i, &(lo, hi))| {
-                    let x = duration * i as f64 / n;
-                    PathElement::new(
-                        vec![(x, f64::from(lo / peak)), (x, f64::from(hi / peak) + 1e-3)],
-                        RGBColor(90, 100, 120).stroke_width(1),
-                    )
-                }))?;
-            }
+        if let Some(speech) = speech
+            && let Some(area) = areas.next()
+        {
+            let env = envelope(speech, duration, 1200);
+            let peak = env
+                .iter()
+                .fold(0.0f32, |m, &(lo, hi)| m.max(-lo).max(hi))
+                .max(1e-6);
+            let mut chart = ChartBuilder::on(area)
+                .margin(6)
+                .x_label_area_size(22)
+                .y_label_area_size(60)
+                .caption("speech", ("sans-serif", 16))
+                .build_cartesian_2d(0.0..duration, -1.0f64..1.0f64)?;
+            chart
+                .configure_mesh()
+                .disable_mesh()
+                .y_labels(3)
+                .label_style(("sans-serif", 12))
+                .draw()?;
+            let n = env.len() as f64;
+            chart.draw_series(env.iter().enumerate().map(|(i, &(lo, hi))| {
+                let x = duration * i as f64 / n;
+                PathElement::new(
+                    vec![(x, f64::from(lo / peak)), (x, f64::from(hi / peak) + 1e-3)],
+                    RGBColor(90, 100, 120).stroke_width(1),
+                )
+            }))?;
         }
         for (panel, area) in PANELS.iter().zip(areas) {
             let (lo, hi) = panel_range(anim, panel);

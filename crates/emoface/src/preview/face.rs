@@ -642,11 +642,12 @@ pub fn render(program: &Program, vars: &[f32], width: u32, height: u32) -> Optio
         if program.shapes.iter().any(|s| s.clip == Some(i)) {
             let bounds = path.bounds();
             // Masks of paths without area (a shut eye) stay unset: nothing is drawn inside them.
-            if bounds.width() * scale >= 0.5 && bounds.height() * scale >= 0.5 {
-                if let Some(mut m) = Mask::new(width, height) {
-                    m.fill_path(&path, FillRule::Winding, true, transform);
-                    masks[i] = Some(m);
-                }
+            if bounds.width() * scale >= 0.5
+                && bounds.height() * scale >= 0.5
+                && let Some(mut m) = Mask::new(width, height)
+            {
+                m.fill_path(&path, FillRule::Winding, true, transform);
+                masks[i] = Some(m);
             }
         }
     }

@@ -1,0 +1,459 @@
+//! CPU kernels for inference, on f32 slices.
+//!
+//! Products go to the `gemm` crate (its AVX-512 kernels with the `x86-v4` feature) through strided
+//! views, so that slicing heads, im2col for the convs and transposes never copy. The element-wise
+//! and row-wise steps (GELU, ReLU, layer norm, softmax) are plain loops written so that the compiler
+//! vectorises them; each is compiled twice, for AVX-512 and portably, and picked at run time. They
+//! use no fused multiply-add, so both builds give the same bits.
+//!
+//! [`crate::nn`] calls these for f32 CPU tensors that track no gradient, and candle's own ops
+//! otherwise (CUDA, training).
+
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+/// A strided `rows x cols` matrix inside `data`: element `(i, j)` is `data[i * rs + j * cs]`.
+#[derive(Clone, Copy)]
+pub struct MatRef<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> MatRef<'a> {
+    /// Panics if the view reaches past `data`: callers build views from shapes they checked.
+    pub fn new(data: &'a [f32], rows: usize, cols: usize, rs: usize, cs: usize) -> Self {
+        assert!(
+            rows == 0 || cols == 0 || (rows - 1) * rs + (cols - 1) * cs < data.len(),
+            "matrix view {rows}x{cols} (strides {rs}, {cs}) beyond {} elements",
+            data.len()
+        );
+        Self {
+            data,
+            rows,
+            cols,
+            rs,
+            cs,
+        }
+    }
+
+    /// A contiguous row-major matrix.
+    pub fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self::new(data, rows, cols, cols, 1)
+    }
+
+    /// The transpose, as a view.
+    pub fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+            ..self
+        }
+    }
+}
+
+/// A contiguous row-major `rows x cols` output with row stride `rs >= cols`.
+pub struct MatMut<'a> {
+    data: &'a mut [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+}
+
+impl<'a> MatMut<'a> {
+    pub fn new(data: &'a mut [f32], rows: usize, cols: usize, rs: usize) -> Self {
+        assert!(
+            cols <= rs && (rows == 0 || cols == 0 || (rows - 1) * rs + cols <= data.len()),
+            "output view {rows}x{cols} (row stride {rs}) beyond {} elements",
+            data.len()
+        );
+        Self {
+            data,
+            rows,
+            cols,
+            rs,
+        }
+    }
+
+    pub fn rows(data: &'a mut [f32], rows: usize, cols: usize) -> Self {
+        Self::new(data, rows, cols, cols)
+    }
+}
+
+/// How many threads a product may use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Threads {
+    /// All of rayon's pool (`RAYON_NUM_THREADS`).
+    All,
+    /// The calling thread only: inside an already parallel loop.
+    One,
+}
+
+/// `dst = lhs * rhs`, or `dst += lhs * rhs` with `accumulate`.
+pub fn matmul(
+    dst: MatMut<'_>,
+    lhs: MatRef<'_>,
+    rhs: MatRef<'_>,
+    accumulate: bool,
+    threads: Threads,
+) {
+    assert!(
+        lhs.rows == dst.rows && rhs.cols == dst.cols && lhs.cols == rhs.rows,
+        "matmul {}x{} * {}x{} into {}x{}",
+        lhs.rows,
+        lhs.cols,
+        rhs.rows,
+        rhs.cols,
+        dst.rows,
+        dst.cols
+    );
+    if dst.rows == 0 || dst.cols == 0 {
+        return;
+    }
+    if lhs.cols == 0 {
+        if !accumulate {
+            for row in dst.data.chunks_mut(dst.rs).take(dst.rows) {
+                row[..dst.cols].fill(0.0);
+            }
+        }
+        return;
+    }
+    let parallelism = match threads {
+        Threads::All if rayon::current_num_threads() > 1 => {
+            Parallelism::Rayon(rayon::current_num_threads())
+        }
+        _ => Parallelism::None,
+    };
+    // SAFETY: the views were bounds-checked when built, `dst` is borrowed mutably and cannot alias
+    // the inputs, and `gemm` reads and writes only inside the views.
+    unsafe {
+        gemm::gemm(
+            dst.rows,
+            dst.cols,
+            lhs.cols,
+            dst.data.as_mut_ptr(),
+            1,
+            dst.rs as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr(),
+            rhs.cs as isize,
+            rhs.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// Rows handed to one task by the row-wise kernels.
+const ROWS_PER_TASK: usize = 16;
+
+/// Compiles `$body` (an `#[inline(always)]` function) a second time with AVX-512 enabled, and
+/// defines `$name` to call that build when the CPU has it.
+macro_rules! multiversion {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
+        $(#[$doc])*
+        $vis fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx512f")
+                    && std::is_x86_feature_detected!("avx512bw")
+                    && std::is_x86_feature_detected!("avx512dq")
+                    && std::is_x86_feature_detected!("avx512vl")
+                {
+                    // SAFETY: the features were detected just above.
+                    return unsafe { avx512($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+
+pub(crate) use multiversion;
+
+mod packed;
+
+pub use packed::{Packed, Precision, amx_available, matmul_packed};
+
+/// Lanes of the manual reductions: float sums are not reassociated by the compiler, so the loops
+/// keep this many partial sums to let it use vector registers.
+const LANES: usize = 16;
+
+#[inline(always)]
+fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += f(v);
+        }
+    }
+    let mut s = 0.0;
+    for (a, &v) in acc.iter_mut().zip(tail) {
+        *a += f(v);
+    }
+    for a in acc {
+        s += a;
+    }
+    s
+}
+
+#[inline(always)]
+fn lane_max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a = a.max(v);
+        }
+    }
+    for (a, &v) in acc.iter_mut().zip(tail) {
+        *a = a.max(v);
+    }
+    acc.into_iter().fold(f32::NEG_INFINITY, f32::max)
+}
+
+/// `e^x` to about 1 ulp (Cephes' `expf`), branch-free so that it vectorises; inputs below -87.3
+/// give about 1e-38 rather than 0.
+#[inline(always)]
+fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // 1.5 * 2^23: adding it rounds to an integer held in the low mantissa bits.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.3, 88.3);
+    let z = x * LOG2E + ROUND;
+    let n = z - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let mut p = 1.987_569_1e-4;
+    p = p * r + 1.398_2e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 0.5;
+    let e = p * r * r + r + 1.0;
+    let k = z.to_bits() as i32 - ROUND.to_bits() as i32;
+    e * f32::from_bits(((k + 127) << 23) as u32)
+}
+
+/// torch's `GELU()`: `x/2 (1 + erf(x / sqrt 2))`, erf as Abramowitz-Stegun 7.1.26 (error
+/// below 1.5e-7), the form torch's own vectorised GELU uses.
+#[inline(always)]
+fn gelu_one(x: f32) -> f32 {
+    let z = x * std::f32::consts::FRAC_1_SQRT_2;
+    let a = z.abs();
+    let t = 1.0 / (1.0 + 0.327_591_1 * a);
+    let mut p = 1.061_405_4;
+    p = p * t - 1.453_152;
+    p = p * t + 1.421_413_8;
+    p = p * t - 0.284_496_74;
+    p = p * t + 0.254_829_6;
+    let erf = (1.0 - p * t * exp(-a * a)).copysign(z);
+    0.5 * x * (1.0 + erf)
+}
+
+#[inline(always)]
+fn gelu_body(x: &mut [f32]) {
+    for v in x {
+        *v = gelu_one(*v);
+    }
+}
+
+multiversion!(
+    /// GELU in place.
+    pub fn gelu_serial(x: &mut [f32]) => gelu_body
+);
+
+/// GELU in place, on all threads.
+pub fn gelu(x: &mut [f32]) {
+    x.par_chunks_mut(1 << 14).for_each(gelu_serial);
+}
+
+#[inline(always)]
+fn relu_body(x: &mut [f32]) {
+    for v in x {
+        *v = v.max(0.0);
+    }
+}
+
+multiversion!(
+    /// ReLU in place.
+    pub fn relu(x: &mut [f32]) => relu_body
+);
+
+/// Each row of `dst` set to `row`.
+pub fn fill_rows(dst: &mut [f32], row: &[f32]) {
+    for r in dst.chunks_exact_mut(row.len()) {
+        r.copy_from_slice(row);
+    }
+}
+
+#[inline(always)]
+fn layer_norm_body(rows: &mut [f32], residual: &[f32], w: &[f32], b: &[f32], eps: f32) {
+    let n = w.len();
+    let has_residual = !residual.is_empty();
+    for (i, x) in rows.chunks_exact_mut(n).enumerate() {
+        if has_residual {
+            for (v, &r) in x.iter_mut().zip(&residual[i * n..(i + 1) * n]) {
+                *v += r;
+            }
+        }
+        let mean = lane_sum(x, |v| v) / n as f32;
+        let var = lane_sum(x, |v| (v - mean) * (v - mean)) / n as f32;
+        let inv = 1.0 / (var + eps).sqrt();
+        for ((v, &w), &b) in x.iter_mut().zip(w).zip(b) {
+            *v = (*v - mean) * inv * w + b;
+        }
+    }
+}
+
+multiversion!(
+    fn layer_norm_serial(rows: &mut [f32], residual: &[f32], w: &[f32], b: &[f32], eps: f32)
+        => layer_norm_body
+);
+
+/// LayerNorm over rows of `w.len()` in place, after adding `residual` (same shape) when it is not
+/// empty: torch's `LayerNorm(x + residual)` with biased variance.
+pub fn layer_norm(x: &mut [f32], residual: &[f32], w: &[f32], b: &[f32], eps: f32) {
+    let n = w.len();
+    let chunk = n * ROWS_PER_TASK;
+    if residual.is_empty() {
+        x.par_chunks_mut(chunk)
+            .for_each(|rows| layer_norm_serial(rows, &[], w, b, eps));
+    } else {
+        x.par_chunks_mut(chunk)
+            .zip(residual.par_chunks(chunk))
+            .for_each(|(rows, res)| layer_norm_serial(rows, res, w, b, eps));
+    }
+}
+
+#[inline(always)]
+fn softmax_body(rows: &mut [f32], n: usize) {
+    for x in rows.chunks_exact_mut(n) {
+        let max = lane_max(x);
+        for v in x.iter_mut() {
+            *v = exp(*v - max);
+        }
+        let inv = 1.0 / lane_sum(x, |v| v);
+        for v in x.iter_mut() {
+            *v *= inv;
+        }
+    }
+}
+
+multiversion!(
+    /// Softmax over rows of `n`, in place, on the calling thread.
+    pub fn softmax_rows(rows: &mut [f32], n: usize) => softmax_body
+);
+
+/// Queries per attention task: bounds each task's score matrix to this many rows.
+const QUERY_BLOCK: usize = 256;
+
+/// Multi-head attention without mask. `qkv` is `(t, 3 w)` rows of `[q | k | v]`, `w = heads * hd`,
+/// with `q` already scaled by `hd^-0.5`; the result is `(t, w)`, heads side by side.
+pub fn attention(qkv: &[f32], t: usize, heads: usize, hd: usize) -> Vec<f32> {
+    let w = heads * hd;
+    assert_eq!(
+        qkv.len(),
+        t * 3 * w,
+        "attention input is not (t, 3 * heads * hd)"
+    );
+    let tasks: Vec<(usize, usize)> = (0..heads)
+        .flat_map(|h| (0..t).step_by(QUERY_BLOCK).map(move |s| (h, s)))
+        .collect();
+    let blocks: Vec<Vec<f32>> = tasks
+        .par_iter()
+        .map(|&(h, start)| {
+            let len = QUERY_BLOCK.min(t - start);
+            let q = MatRef::new(&qkv[start * 3 * w + h * hd..], len, hd, 3 * w, 1);
+            let k = MatRef::new(&qkv[w + h * hd..], t, hd, 3 * w, 1);
+            let v = MatRef::new(&qkv[2 * w + h * hd..], t, hd, 3 * w, 1);
+            let mut scores = vec![0f32; len * t];
+            matmul(
+                MatMut::rows(&mut scores, len, t),
+                q,
+                k.t(),
+                false,
+                Threads::One,
+            );
+            softmax_rows(&mut scores, t);
+            let mut out = vec![0f32; len * hd];
+            matmul(
+                MatMut::rows(&mut out, len, hd),
+                MatRef::rows(&scores, len, t),
+                v,
+                false,
+                Threads::One,
+            );
+            out
+        })
+        .collect();
+    let mut out = vec![0f32; t * w];
+    for (&(h, start), block) in tasks.iter().zip(&blocks) {
+        for (i, row) in block.chunks_exact(hd).enumerate() {
+            let at = (start + i) * w + h * hd;
+            out[at..at + hd].copy_from_slice(row);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_is_within_two_ulp_of_std() {
+        let mut worst = 0f32;
+        for i in -8700..=8800 {
+            let x = i as f32 * 0.01;
+            let (e, r) = (exp(x), x.exp());
+            worst = worst.max(((e - r) / r).abs());
+        }
+        assert!(worst < 2.5e-7, "relative error {worst}");
+    }
+
+    #[test]
+    fn gelu_matches_erf_form() {
+        // Python's 0.5 * x * (1 + math.erf(x / math.sqrt(2))); the approximation's erf is within
+        // 1.5e-7, so GELU within 0.75e-7 |x|.
+        let cases = [
+            (-6.0f32, -5.919_525_869_479_969e-9f64),
+            (-3.0, -0.004_049_694_094_890_31),
+            (-1.0, -0.158_655_253_931_457_07),
+            (-0.1, -0.046_017_216_272_297_1),
+            (0.0, 0.0),
+            (0.5, 0.345_731_230_637_006_56),
+            (1.0, 0.841_344_746_068_542_9),
+            (2.5, 2.484_475_836_685_559_7),
+            (10.0, 10.0),
+        ];
+        for (x, want) in cases {
+            let mut v = [x];
+            gelu_serial(&mut v);
+            assert!(
+                (f64::from(v[0]) - want).abs() <= 1e-7 * (1.0 + f64::from(x.abs())),
+                "gelu({x}) = {} want {want}",
+                v[0]
+            );
+        }
+    }
+}
