@@ -1,6 +1,8 @@
 //! `emoface`: the command-line shell over the emoface library.
 
 mod blink;
+mod dataset;
+mod eval;
 mod live;
 mod model;
 mod outputs;
@@ -90,6 +92,18 @@ enum Command {
     Convert(model::ConvertArgs),
     /// Show a checkpoint's format, form, sizes and parameter count.
     Inspect(model::InspectArgs),
+    /// Check a dataset of speech clips with their controls: `emoface dataset check DATA`.
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCommand),
+    /// Mean absolute error of models on a dataset (full face, mouth, eye; per emotion):
+    /// `emoface eval --model emoface.pth --data DATA`.
+    ///
+    /// Each model runs on every clip's audio with the clip's emotion; its raw output (before
+    /// smoothing, blinks and gaze) is compared with the clip's controls. --model takes a checkpoint
+    /// or `acoustic` for the weights-free engine (the default) and may be repeated to compare models
+    /// side by side. The error of a region is pooled over every labelled frame of every clip and every
+    /// column of the region.
+    Eval(eval::EvalArgs),
 }
 
 #[derive(Args)]
@@ -164,6 +178,8 @@ fn main() -> ExitCode {
         Command::Live(args) => live::live(args),
         Command::Convert(args) => model::convert(args),
         Command::Inspect(args) => model::inspect(args),
+        Command::Dataset(cmd) => dataset::run(cmd),
+        Command::Eval(args) => eval::eval(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -33,8 +33,6 @@ pub fn engine(args: &ModelArgs) -> Result<Option<Box<dyn Engine>>> {
     let Some(path) = &args.model else {
         return Ok(None);
     };
-    let weights = load(path)?;
-    let model = EmoFace::from_weights(&weights).with_context(|| format!("{}", path.display()))?;
     let long = match (args.exact, args.window_s) {
         (true, _) => LongAudio::Exact,
         (false, Some(window_s)) => LongAudio::Windowed {
@@ -43,7 +41,14 @@ pub fn engine(args: &ModelArgs) -> Result<Option<Box<dyn Engine>>> {
         },
         (false, None) => LongAudio::Auto,
     };
-    Ok(Some(Box::new(NeuralEngine::new(model, long)?)))
+    neural_engine(path, long).map(Some)
+}
+
+/// The neural engine of a checkpoint: what `--model` means for `animate`, and for `eval`.
+pub fn neural_engine(path: &Path, long: LongAudio) -> Result<Box<dyn Engine>> {
+    let weights = load(path)?;
+    let model = EmoFace::from_weights(&weights).with_context(|| format!("{}", path.display()))?;
+    Ok(Box::new(NeuralEngine::new(model, long)?))
 }
 
 fn load(path: &Path) -> Result<Weights> {

@@ -256,7 +256,7 @@ fn two_shards_running_together_cover_the_manifest_exactly_once() {
     assert_eq!(even.len(), 10 * 3);
     assert!(even.iter().all(|n| {
         let i: usize = n["clips/item".len()..][..2].parse().unwrap();
-        i % 2 == 0
+        i.is_multiple_of(2)
     }));
 }
 

@@ -1,0 +1,153 @@
+//! emoface-train: EmoFace datasets, their validation, and the evaluation of engines against them.
+//!
+//! - [`dataset`]: the reference layout (`ROOT/WAV/<name>.wav` with `ROOT/VALID_CTR/<name>.txt`, the
+//!   emotion from the first three letters of the name) or a CSV manifest; [`Dataset::check`] validates
+//!   every clip up front and summarises the data per emotion (the paper's table 1).
+//! - [`eval`]: mean absolute error of any [`emoface::engine::Engine`] over the full face, the mouth
+//!   area and the eye area, per emotion and overall, before post-processing (the paper's metric).
+//!
+//! Every problem is an [`Error`] that names the file it is in, and the line where the file has lines.
+
+pub mod dataset;
+pub mod eval;
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+pub use dataset::{CheckReport, Clip, Dataset, EmotionSummary, LoadedClip, Problem, SourceKind};
+pub use eval::{ClipScore, EvalReport, Mae, Scores, evaluate};
+
+/// Folder of the speech clips in the reference layout.
+pub const AUDIO_DIR: &str = "WAV";
+/// Folder of the control files in the reference layout.
+pub const CONTROLS_DIR: &str = "VALID_CTR";
+
+/// Anything wrong with a dataset, one of its clips, or an evaluation run.
+#[derive(Debug, Error)]
+pub enum Error {
+    /// A folder or manifest that cannot be read.
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A folder without the reference layout's sub-folders, or a file that is not a CSV manifest.
+    #[error(
+        "{}: not a dataset ({problem}); give a folder with {AUDIO_DIR}/<name>.wav and \
+         {CONTROLS_DIR}/<name>.txt, or a .csv manifest with the columns audio, controls, emotion",
+        path.display()
+    )]
+    NotADataset { path: PathBuf, problem: String },
+    /// A dataset with nothing in it.
+    #[error("{}: no clips", path.display())]
+    NoClips { path: PathBuf },
+    /// A manifest row (or its header, line 1) that cannot be used.
+    #[error("{}: line {line}: {problem}", path.display())]
+    Manifest {
+        path: PathBuf,
+        line: usize,
+        problem: String,
+    },
+    /// A speech clip without its control file.
+    #[error("{}: no control file {}", audio.display(), expected.display())]
+    MissingControls { audio: PathBuf, expected: PathBuf },
+    /// A control file without its speech clip.
+    #[error("{}: no audio file {}", controls.display(), expected.display())]
+    MissingAudio {
+        controls: PathBuf,
+        expected: PathBuf,
+    },
+    /// A clip name that does not start with an emotion's three letters.
+    #[error(
+        "{}: unknown emotion prefix {prefix:?}; clip names start with {}",
+        file.display(),
+        dataset::prefix_list()
+    )]
+    UnknownEmotion { file: PathBuf, prefix: String },
+    /// The speech clip cannot be decoded (the message names the file).
+    #[error(transparent)]
+    Audio(#[from] emoface::audio::AudioError),
+    /// The control file cannot be read or parsed: wrong column counts, non-numbers, NaN (the message
+    /// names the file, line and column).
+    #[error(transparent)]
+    Controls(#[from] emoface::formats::FormatError),
+    /// A control file at another frame rate (CSV or JSON files of a manifest can say so).
+    #[error("{}: {fps} frames a second; EmoFace controls are 60 a second", controls.display())]
+    FrameRate { controls: PathBuf, fps: u32 },
+    /// Labels and audio disagree on the length by more than one frame.
+    #[error(
+        "{}: {rows} frames, but {} ({duration_s:.3} s) gives {frames}; they may differ by one frame \
+         at most",
+        controls.display(),
+        audio.display()
+    )]
+    FrameCount {
+        controls: PathBuf,
+        rows: usize,
+        audio: PathBuf,
+        frames: usize,
+        duration_s: f64,
+    },
+    /// Evaluation of a dataset that has problems: `emoface dataset check` lists them.
+    #[error("{}: {count} problem(s) in the dataset, the first: {first}", path.display())]
+    Invalid {
+        path: PathBuf,
+        count: usize,
+        first: String,
+    },
+    /// An engine failed on a clip.
+    #[error("{}: the {engine} engine failed: {source}", audio.display())]
+    Engine {
+        audio: PathBuf,
+        engine: String,
+        #[source]
+        source: emoface::engine::EngineError,
+    },
+    /// An engine gave fewer frames than the clip's labels have.
+    #[error(
+        "{}: the {engine} engine gave {predicted} frames for {labels} labelled frames",
+        audio.display()
+    )]
+    EngineFrames {
+        audio: PathBuf,
+        engine: String,
+        predicted: usize,
+        labels: usize,
+    },
+}
+
+impl Error {
+    /// The line of the file the problem is on, where there is one (manifest rows, control files).
+    pub fn line(&self) -> Option<usize> {
+        match self {
+            Error::Manifest { line, .. } => Some(*line),
+            Error::Controls(emoface::formats::FormatError::Parse { line, .. }) => Some(*line),
+            _ => None,
+        }
+    }
+
+    /// A short, stable name of the kind of problem, for reports and JSON.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Error::Read { .. } => "read",
+            Error::NotADataset { .. } => "not_a_dataset",
+            Error::NoClips { .. } => "no_clips",
+            Error::Manifest { .. } => "manifest",
+            Error::MissingControls { .. } => "missing_controls",
+            Error::MissingAudio { .. } => "missing_audio",
+            Error::UnknownEmotion { .. } => "unknown_emotion",
+            Error::Audio(_) => "audio",
+            Error::Controls(_) => "controls",
+            Error::FrameRate { .. } => "frame_rate",
+            Error::FrameCount { .. } => "frame_count",
+            Error::Invalid { .. } => "invalid",
+            Error::Engine { .. } => "engine",
+            Error::EngineFrames { .. } => "engine_frames",
+        }
+    }
+}
+
+/// Result with this crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
