@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use emoface::engine::Engine;
 use emoface_neural::checkpoint::{self, Source, Weights};
 use emoface_neural::engine::DEFAULT_OVERLAP_S;
-use emoface_neural::{EmoFace, Form, LongAudio, NeuralEngine};
+use emoface_neural::{EmoFace, Form, LongAudio, NeuralEngine, Precision};
 
 /// `animate` flags that select and tune the neural engine.
 #[derive(Args)]
@@ -26,6 +26,25 @@ pub struct ModelArgs {
     /// Overlap of consecutive windows, in seconds.
     #[arg(long, requires = "window_s", default_value_t = DEFAULT_OVERLAP_S, value_name = "SECONDS")]
     overlap_s: f64,
+    /// Arithmetic of the weight products: exact f32, or bf16 on Intel AMX (about twice as fast
+    /// here, within about 0.02 of f32; see the README).
+    #[arg(long, requires = "model", value_enum, default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum PrecisionArg {
+    F32,
+    Bf16,
+}
+
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Self {
+        match p {
+            PrecisionArg::F32 => Precision::F32,
+            PrecisionArg::Bf16 => Precision::Bf16,
+        }
+    }
 }
 
 /// The neural engine when `--model` is given.
@@ -41,13 +60,18 @@ pub fn engine(args: &ModelArgs) -> Result<Option<Box<dyn Engine>>> {
         },
         (false, None) => LongAudio::Auto,
     };
-    neural_engine(path, long).map(Some)
+    neural_engine(path, long, args.precision.into()).map(Some)
 }
 
-/// The neural engine of a checkpoint: what `--model` means for `animate`, and for `eval`.
-pub fn neural_engine(path: &Path, long: LongAudio) -> Result<Box<dyn Engine>> {
+/// The neural engine of a checkpoint: what `--model` means for `animate`, `eval` and `batch`.
+pub fn neural_engine(
+    path: &Path,
+    long: LongAudio,
+    precision: Precision,
+) -> Result<Box<dyn Engine>> {
     let weights = load(path)?;
-    let model = EmoFace::from_weights(&weights).with_context(|| format!("{}", path.display()))?;
+    let model = EmoFace::from_weights_with(&weights, precision)
+        .with_context(|| format!("{}", path.display()))?;
     Ok(Box::new(NeuralEngine::new(model, long)?))
 }
 

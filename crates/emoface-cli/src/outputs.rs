@@ -269,16 +269,11 @@ pub fn batch_engine(model: Option<&Path>) -> std::result::Result<Box<dyn Engine>
         None => AcousticEngine::new(AcousticSettings::default())
             .map(|e| Box::new(e) as Box<dyn Engine>)
             .map_err(|e| e.to_string()),
-        Some(path) => neural_engine(path)
-            .map_err(|e| format!("{}: cannot load the neural engine: {e:#}", path.display())),
+        Some(path) => crate::model::neural_engine(
+            path,
+            emoface_neural::LongAudio::Auto,
+            emoface_neural::Precision::F32,
+        )
+        .map_err(|e| format!("{}: cannot load the neural engine: {e:#}", path.display())),
     }
-}
-
-fn neural_engine(path: &Path) -> Result<Box<dyn Engine>> {
-    let weights = emoface_neural::checkpoint::load(path)?;
-    let model = emoface_neural::EmoFace::from_weights(&weights)?;
-    Ok(Box::new(emoface_neural::NeuralEngine::new(
-        model,
-        emoface_neural::LongAudio::Auto,
-    )?))
 }

@@ -43,7 +43,12 @@ impl Layer {
         let a = s.pp("self_attn");
         let w = a.get("in_proj_weight", &[3 * d, d])?;
         let b = a.get("in_proj_bias", &[3 * d])?;
-        let part = |i: usize| Linear::new(&w.narrow(0, i * d, d)?, Some(b.narrow(0, i * d, d)?));
+        let part = |i: usize| -> Result<Linear> {
+            Ok(Linear::new(
+                w.narrow(0, i * d, d)?,
+                Some(b.narrow(0, i * d, d)?),
+            ))
+        };
         let out = Linear::load(&a.pp("out_proj"), d, d)?;
         let attention = match c.form {
             Form::Reference => SelfAttention::Value(part(2)?.then(&out)?.pack(p)?),

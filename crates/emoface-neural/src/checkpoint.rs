@@ -454,9 +454,18 @@ pub fn save_safetensors(
     })
 }
 
-/// A Hugging Face wav2vec 2.0 model: a directory, or a hub id found in the local hub cache.
+/// A Hugging Face wav2vec 2.0 model: a directory, or a hub id found in the local hub cache
+/// ([`hub_cache_root`]).
 pub fn load_wav2vec2(model: &str) -> Result<(Weights, Wav2Vec2Config), NeuralError> {
-    let dir = resolve_hub(model)?;
+    load_wav2vec2_from(model, hub_cache_root().as_deref())
+}
+
+/// [`load_wav2vec2`] with the hub cache root given (`None`: a hub id is not looked up).
+pub fn load_wav2vec2_from(
+    model: &str,
+    cache_root: Option<&Path>,
+) -> Result<(Weights, Wav2Vec2Config), NeuralError> {
+    let dir = resolve_hub(model, cache_root)?;
     let config_path = dir.join("config.json");
     let text = std::fs::read_to_string(&config_path).map_err(|source| NeuralError::Io {
         path: config_path.clone(),
@@ -530,25 +539,30 @@ fn parse_hf_config(text: &str) -> Result<Wav2Vec2Config, String> {
     Ok(config)
 }
 
-/// A directory as given, or `org/name` in the hub cache (`$HF_HUB_CACHE`, `$HF_HOME/hub` or
-/// `~/.cache/huggingface/hub`): `models--org--name/snapshots/<refs/main>`.
-fn resolve_hub(model: &str) -> Result<PathBuf, NeuralError> {
-    let path = PathBuf::from(model);
-    if path.is_dir() {
-        return Ok(path);
-    }
-    let cache = std::env::var_os("HF_HUB_CACHE")
+/// The local Hugging Face hub cache: `$HF_HUB_CACHE`, `$HF_HOME/hub` or
+/// `~/.cache/huggingface/hub`, the first that is set.
+pub fn hub_cache_root() -> Option<PathBuf> {
+    std::env::var_os("HF_HUB_CACHE")
         .map(PathBuf::from)
         .or_else(|| std::env::var_os("HF_HOME").map(|h| PathBuf::from(h).join("hub")))
         .or_else(|| {
             std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/huggingface/hub"))
         })
-        .ok_or_else(|| {
-            bad(
-                &path,
-                "not a directory, and no hub cache location (HOME unset)",
-            )
-        })?;
+}
+
+/// A directory as given, or `org/name` in the hub cache rooted at `cache_root`:
+/// `models--org--name/snapshots/<refs/main>`.
+pub fn resolve_hub(model: &str, cache_root: Option<&Path>) -> Result<PathBuf, NeuralError> {
+    let path = PathBuf::from(model);
+    if path.is_dir() {
+        return Ok(path);
+    }
+    let cache = cache_root.ok_or_else(|| {
+        bad(
+            &path,
+            "not a directory, and no hub cache to look it up in (HF_HUB_CACHE, HF_HOME, HOME unset)",
+        )
+    })?;
     let repo = cache.join(format!("models--{}", model.replace('/', "--")));
     let refs = repo.join("refs/main");
     let snapshot = std::fs::read_to_string(&refs).map_err(|_| {

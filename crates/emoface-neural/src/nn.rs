@@ -43,7 +43,8 @@ fn cpu_tensor(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
     Ok(Tensor::from_vec(data, (rows, cols), &Device::Cpu)?)
 }
 
-/// A weight matrix `(in, out)`: as candle holds it, or packed for [`crate::cpu`]'s kernels.
+/// A weight matrix as torch stores it, `(out, in)`: a candle tensor, or packed (transposed, for
+/// `x W^T`) for [`crate::cpu`]'s kernels.
 #[derive(Clone, Debug)]
 enum Matrix {
     Tensor(Tensor),
@@ -52,12 +53,15 @@ enum Matrix {
 
 impl Matrix {
     /// Packed when the kernels will read it: an f32 CPU tensor that tracks no gradient.
-    fn pack(t: Tensor, precision: Precision) -> Result<Self> {
-        let (k, n) = t.dims2()?;
-        let packed = on_cpu(&[&t], |d| Packed::new(MatRef::rows(d[0], k, n), precision));
+    fn pack(w: Tensor, precision: Precision) -> Result<Self> {
+        let w = w.contiguous()?;
+        let (out, inp) = w.dims2()?;
+        let packed = on_cpu(&[&w], |d| {
+            Packed::new(MatRef::rows(d[0], out, inp).t(), precision)
+        });
         Ok(match packed {
             Some(p) => Matrix::Packed(Arc::new(p.map_err(NeuralError::Config)?)),
-            None => Matrix::Tensor(t),
+            None => Matrix::Tensor(w),
         })
     }
 
@@ -70,9 +74,10 @@ impl Matrix {
         }
     }
 
-    fn cols(&self) -> Result<usize> {
+    /// Output width.
+    fn out_dim(&self) -> Result<usize> {
         Ok(match self {
-            Matrix::Tensor(t) => t.dim(1)?,
+            Matrix::Tensor(t) => t.dim(0)?,
             Matrix::Packed(p) => p.n(),
         })
     }
@@ -113,10 +118,10 @@ impl Activation {
     }
 }
 
-/// `y = x W^T + b`, with `W^T` stored `(in, out)` so that every product is a plain GEMM.
+/// `y = x W^T + b`.
 #[derive(Clone, Debug)]
 pub struct Linear {
-    wt: Matrix,
+    w: Matrix,
     b: Option<Tensor>,
 }
 
@@ -125,27 +130,22 @@ impl Linear {
     pub fn load(s: &Scope, in_dim: usize, out_dim: usize) -> Result<Self> {
         let w = s.get("weight", &[out_dim, in_dim])?;
         let b = s.get("bias", &[out_dim])?;
-        Self::new(&w, Some(b))
+        Ok(Self::new(w, Some(b)))
     }
 
     /// From torch's `(out, in)` weight.
-    pub fn new(w: &Tensor, b: Option<Tensor>) -> Result<Self> {
-        Self::from_transposed(w.t()?.contiguous()?, b)
-    }
-
-    /// From `W^T`, `(in, out)`.
-    pub fn from_transposed(wt: Tensor, b: Option<Tensor>) -> Result<Self> {
-        Ok(Self {
-            wt: Matrix::Tensor(wt.contiguous()?),
+    pub fn new(w: Tensor, b: Option<Tensor>) -> Self {
+        Self {
+            w: Matrix::Tensor(w),
             b,
-        })
+        }
     }
 
     /// The layer ready for inference: its weight packed for the CPU kernels when they will run it.
     pub fn pack(self, precision: Precision) -> Result<Self> {
-        Ok(match self.wt {
-            Matrix::Tensor(t) => Self {
-                wt: Matrix::pack(t, precision)?,
+        Ok(match self.w {
+            Matrix::Tensor(w) => Self {
+                w: Matrix::pack(w, precision)?,
                 b: self.b,
             },
             Matrix::Packed(_) => self,
@@ -154,27 +154,27 @@ impl Linear {
 
     /// Several layers that read the same input as one, outputs side by side: one larger GEMM.
     pub fn concat(parts: &[Linear]) -> Result<Self> {
-        let wts = parts
+        let ws = parts
             .iter()
-            .map(|p| p.wt.tensor())
+            .map(|p| p.w.tensor())
             .collect::<Result<Vec<_>>>()?;
         let bs: Option<Vec<&Tensor>> = parts.iter().map(|p| p.b.as_ref()).collect();
-        Self::from_transposed(
-            Tensor::cat(&wts, 1)?,
+        Ok(Self::new(
+            Tensor::cat(&ws, 0)?,
             bs.map(|bs| Tensor::cat(&bs, 0)).transpose()?,
-        )
+        ))
     }
 
-    /// `self` then `next`, as one layer: `(x A + a) B + b = x (A B) + (a B + b)`, the product taken
-    /// in f64 so that the folded weights are the exact ones rounded once.
+    /// `self` then `next`, as one layer: `B (A x + a) + b = (B A) x + (B a + b)`, the products
+    /// taken in f64 so that the folded weights are the exact ones rounded once.
     pub fn then(&self, next: &Linear) -> Result<Self> {
         let f64 = |t: &Tensor| t.to_dtype(DType::F64);
-        let (a, b) = (f64(self.wt.tensor()?)?, f64(next.wt.tensor()?)?);
-        let wt = a.matmul(&b)?.to_dtype(DType::F32)?;
+        let (a, b) = (f64(self.w.tensor()?)?, f64(next.w.tensor()?)?);
+        let w = b.matmul(&a)?.to_dtype(DType::F32)?;
         let bias = match (&self.b, &next.b) {
             (None, nb) => nb.clone(),
             (Some(sb), nb) => {
-                let folded = f64(sb)?.unsqueeze(0)?.matmul(&b)?.squeeze(0)?;
+                let folded = b.matmul(&f64(sb)?.unsqueeze(1)?)?.squeeze(1)?;
                 let folded = match nb {
                     Some(nb) => (folded + f64(nb)?)?,
                     None => folded,
@@ -182,15 +182,15 @@ impl Linear {
                 Some(folded.to_dtype(DType::F32)?)
             }
         };
-        Self::from_transposed(wt, bias)
+        Ok(Self::new(w, bias))
     }
 
     /// The layer with its weights and bias multiplied by `s`: `s (x W^T + b)`.
     pub fn scaled(&self, s: f64) -> Result<Self> {
-        Self::from_transposed(
-            (self.wt.tensor()? * s)?,
+        Ok(Self::new(
+            (self.w.tensor()? * s)?,
             self.b.as_ref().map(|b| b * s).transpose()?,
-        )
+        ))
     }
 
     /// `x` of `(rows, in)`.
@@ -200,8 +200,8 @@ impl Linear {
 
     pub fn forward_act(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
         let (rows, in_dim) = x.dims2()?;
-        let out_dim = self.wt.cols()?;
-        match &self.wt {
+        let out_dim = self.w.out_dim()?;
+        match &self.w {
             Matrix::Packed(w) => {
                 let x = host(x)?;
                 let b = self.b.as_ref().map(host).transpose()?;
@@ -224,8 +224,8 @@ impl Linear {
                 .ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))?;
                 cpu_tensor(y, rows, out_dim)
             }
-            Matrix::Tensor(wt) => {
-                let y = x.matmul(wt)?;
+            Matrix::Tensor(w) => {
+                let y = x.matmul(&w.t()?)?;
                 let y = match &self.b {
                     Some(b) => y.broadcast_add(b)?,
                     None => y,
@@ -315,9 +315,9 @@ pub fn attention(qkv: &Tensor, heads: usize) -> Result<Tensor> {
 }
 
 /// Conv1d without padding or bias, time-major: `(L, in)` to `(L_out, out)`, `L_out = (L - k) /
-/// stride + 1`. The weight is stored as `(k * in, out)`, row `j * in + c` holding tap `j` of
-/// input channel `c`, so output frame `i` is input rows `i * stride .. i * stride + k`, read as
-/// one row of `k * in` values, times that matrix.
+/// stride + 1`. The weight is stored as a linear layer's `(out, k * in)`, column `j * in + c`
+/// holding tap `j` of input channel `c`: output frame `i` is input rows `i * stride .. i * stride
+/// + k`, read as one row of `k * in` values, through that layer.
 #[derive(Clone, Debug)]
 pub struct Conv {
     wk: Matrix,
@@ -330,10 +330,8 @@ impl Conv {
     /// From torch's `(out, in, k)` weight.
     pub fn new(w: &Tensor, stride: usize, precision: Precision) -> Result<Self> {
         let (c_out, c_in, kernel) = w.dims3()?;
-        let wk = w
-            .permute((2, 1, 0))?
-            .reshape((kernel * c_in, c_out))?
-            .contiguous()?;
+        // `(out, k * in)`, column `j * in + c` holding tap `j` of input channel `c`.
+        let wk = w.permute((0, 2, 1))?.reshape((c_out, kernel * c_in))?;
         Ok(Self {
             wk: Matrix::pack(wk, precision)?,
             c_in,
@@ -357,7 +355,7 @@ impl Conv {
 
     pub fn forward_act(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
         let (len, c_in) = x.dims2()?;
-        let c_out = self.wk.cols()?;
+        let c_out = self.wk.out_dim()?;
         let (k, s) = (self.kernel, self.stride);
         if len < k || c_in != self.c_in {
             return Err(NeuralError::Config(format!(
@@ -384,7 +382,7 @@ impl Conv {
                 cpu_tensor(y, l_out, c_out)
             }
             Matrix::Tensor(wk) => {
-                let w = wk.reshape((k, c_in, c_out))?.permute((2, 1, 0))?;
+                let w = wk.reshape((c_out, k, c_in))?.permute((0, 2, 1))?;
                 let y = x.t()?.unsqueeze(0)?.conv1d(&w.contiguous()?, 0, s, 1, 1)?;
                 act.apply(y.squeeze(0)?.t()?)
             }
@@ -394,10 +392,10 @@ impl Conv {
 
 /// wav2vec 2.0's positional embedding: a grouped conv over time with `kernel / 2` zero padding on
 /// both sides (an even kernel gives one frame too many, which is dropped), plus bias, then GELU;
-/// `(T, C)` to `(T, C)`. The weight is stored per group as [`Conv`]'s, `(groups, k * cg, cg)`.
+/// `(T, C)` to `(T, C)`. The weight is stored per group as [`Conv`]'s, `(groups, cg, k * cg)`.
 #[derive(Clone, Debug)]
 pub struct GroupedConv {
-    /// `(groups, k * cg, cg)` as a tensor, or one packed matrix per group.
+    /// `(groups, cg, k * cg)` as a tensor, or one packed matrix per group.
     wk: GroupWeights,
     b: Tensor,
     channels: usize,
@@ -417,8 +415,8 @@ impl GroupedConv {
         let (c, cg, kernel) = w.dims3()?;
         let wk = w
             .reshape((groups, c / groups, cg, kernel))?
-            .permute((0, 3, 2, 1))?
-            .reshape((groups, kernel * cg, c / groups))?
+            .permute((0, 1, 3, 2))?
+            .reshape((groups, c / groups, kernel * cg))?
             .contiguous()?;
         let packed = (0..groups)
             .map(|g| match Matrix::pack(wk.get(g)?, precision)? {
@@ -476,8 +474,8 @@ impl GroupedConv {
             }
             GroupWeights::Tensor(wk) => {
                 let w = wk
-                    .reshape((g, k, cg, cg))?
-                    .permute((0, 3, 2, 1))?
+                    .reshape((g, cg, k, cg))?
+                    .permute((0, 1, 3, 2))?
                     .reshape((c, cg, k))?
                     .contiguous()?;
                 let y = x.t()?.unsqueeze(0)?.conv1d(&w, pad, 1, 1, g)?;

@@ -168,8 +168,7 @@ fn differentiable_path_matches_and_reaches_every_parameter() {
             form,
             ..reference.clone()
         };
-        let model =
-            EmoFace::with_config(&w, config, emoface_neural::Precision::F32).unwrap();
+        let model = EmoFace::with_config(&w, config, emoface_neural::Precision::F32).unwrap();
         check(&model, "tiny_a_outputs.safetensors", form);
         let case = &cases()[2];
         let y = model

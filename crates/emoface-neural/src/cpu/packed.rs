@@ -81,25 +81,28 @@ impl Packed {
                 let mut d = vec![0u16; panels * steps * 2 * 512];
                 // Panel p, step q, half h: a 16 x 16 tile of pairs, pair (r, c) holding rows
                 // 2r and 2r + 1 of the step at column 16h + c of the panel.
-                for row in 0..k {
-                    let (q, r, e) = (row / AMX_K, (row % AMX_K) / 2, row % 2);
-                    for col in 0..n {
-                        let (p, h, c) = (col / NR, (col % NR) / 16, col % 16);
-                        d[((p * steps + q) * 2 + h) * 512 + r * 32 + c * 2 + e] =
-                            bf16(at(row, col));
-                    }
-                }
+                d.par_chunks_mut(steps * 1024)
+                    .enumerate()
+                    .for_each(|(p, panel)| {
+                        for col in p * NR..n.min((p + 1) * NR) {
+                            let (h, c) = ((col % NR) / 16, col % 16);
+                            for row in 0..k {
+                                let (q, r, e) = (row / AMX_K, (row % AMX_K) / 2, row % 2);
+                                panel[(q * 2 + h) * 512 + r * 32 + c * 2 + e] = bf16(at(row, col));
+                            }
+                        }
+                    });
                 Data::Bf16(d)
             }
             Precision::F32 if avx512_available() => {
                 let mut d = vec![0f32; panels * k * NR];
-                for p in 0..panels {
-                    for kk in 0..k {
-                        for j in 0..NR.min(n - p * NR) {
-                            d[(p * k + kk) * NR + j] = at(kk, p * NR + j);
+                d.par_chunks_mut(k * NR).enumerate().for_each(|(p, panel)| {
+                    for j in 0..NR.min(n - p * NR) {
+                        for kk in 0..k {
+                            panel[kk * NR + j] = at(kk, p * NR + j);
                         }
                     }
-                }
+                });
                 Data::F32(d)
             }
             Precision::F32 => {
