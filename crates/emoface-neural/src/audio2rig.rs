@@ -26,6 +26,7 @@ enum SelfAttention {
         qkv: Linear,
         out: Linear,
         heads: usize,
+        precision: Precision,
     },
 }
 
@@ -61,6 +62,7 @@ impl Layer {
                 .pack(p)?,
                 out: out.pack(p)?,
                 heads: c.heads,
+                precision: p,
             },
         };
         Ok(Self {
@@ -75,9 +77,12 @@ impl Layer {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let a = match &self.attention {
             SelfAttention::Value(vo) => vo.forward(x)?,
-            SelfAttention::Full { qkv, out, heads } => {
-                out.forward(&attention(&qkv.forward(x)?, *heads)?)?
-            }
+            SelfAttention::Full {
+                qkv,
+                out,
+                heads,
+                precision,
+            } => out.forward(&attention(&qkv.forward(x)?, *heads, *precision)?)?,
         };
         let x = self.norm1.forward_residual(&a, x)?;
         let f = self

@@ -129,6 +129,7 @@ struct EncoderLayer {
     ff_out: Linear,
     final_norm: LayerNorm,
     heads: usize,
+    precision: Precision,
 }
 
 impl EncoderLayer {
@@ -155,11 +156,12 @@ impl EncoderLayer {
                 .pack(p)?,
             final_norm: LayerNorm::load(&s.pp("final_layer_norm"), h, c.layer_norm_eps)?,
             heads: c.num_attention_heads,
+            precision: p,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let a = attention(&self.qkv.forward(x)?, self.heads)?;
+        let a = attention(&self.qkv.forward(x)?, self.heads, self.precision)?;
         let x = self.norm.forward_residual(&self.out.forward(&a)?, x)?;
         let f = self
             .ff_out

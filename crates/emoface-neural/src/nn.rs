@@ -296,13 +296,13 @@ impl LayerNorm {
 
 /// Multi-head scaled dot-product attention over time, no mask. `qkv` is `(T, 3 * width)`, rows of
 /// `[q | k | v]`, `q` already scaled by `head_dim^-0.5`; the result is `(T, width)`.
-pub fn attention(qkv: &Tensor, heads: usize) -> Result<Tensor> {
+pub fn attention(qkv: &Tensor, heads: usize, precision: Precision) -> Result<Tensor> {
     let qkv = qkv.contiguous()?;
     let (t, width3) = qkv.dims2()?;
     let width = width3 / 3;
     let hd = width / heads;
-    if let Some(y) = on_cpu(&[&qkv], |s| cpu::attention(s[0], t, heads, hd)) {
-        return cpu_tensor(y, t, width);
+    if let Some(y) = on_cpu(&[&qkv], |s| cpu::attention(s[0], t, heads, hd, precision)) {
+        return cpu_tensor(y.map_err(NeuralError::Config)?, t, width);
     }
     let mut out = Vec::with_capacity(heads);
     for h in 0..heads {

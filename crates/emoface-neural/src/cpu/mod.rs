@@ -368,14 +368,37 @@ multiversion!(
 const QUERY_BLOCK: usize = 256;
 
 /// Multi-head attention without mask. `qkv` is `(t, 3 w)` rows of `[q | k | v]`, `w = heads * hd`,
-/// with `q` already scaled by `hd^-0.5`; the result is `(t, w)`, heads side by side.
-pub fn attention(qkv: &[f32], t: usize, heads: usize, hd: usize) -> Vec<f32> {
+/// with `q` already scaled by `hd^-0.5`; the result is `(t, w)`, heads side by side. In bf16 the
+/// two products run on AMX, each head's keys and values packed once; softmax stays f32.
+pub fn attention(
+    qkv: &[f32],
+    t: usize,
+    heads: usize,
+    hd: usize,
+    precision: Precision,
+) -> Result<Vec<f32>, String> {
     let w = heads * hd;
     assert_eq!(
         qkv.len(),
         t * 3 * w,
         "attention input is not (t, 3 * heads * hd)"
     );
+    let k = |h: usize| MatRef::new(&qkv[w + h * hd..], t, hd, 3 * w, 1);
+    let v = |h: usize| MatRef::new(&qkv[2 * w + h * hd..], t, hd, 3 * w, 1);
+    let packed: Option<Vec<(Packed, Packed)>> = match precision {
+        Precision::F32 => None,
+        Precision::Bf16 => Some(
+            (0..heads)
+                .into_par_iter()
+                .map(|h| {
+                    Ok((
+                        Packed::new(k(h).t(), precision)?,
+                        Packed::new(v(h), precision)?,
+                    ))
+                })
+                .collect::<Result<_, String>>()?,
+        ),
+    };
     let tasks: Vec<(usize, usize)> = (0..heads)
         .flat_map(|h| (0..t).step_by(QUERY_BLOCK).map(move |s| (h, s)))
         .collect();
@@ -384,25 +407,20 @@ pub fn attention(qkv: &[f32], t: usize, heads: usize, hd: usize) -> Vec<f32> {
         .map(|&(h, start)| {
             let len = QUERY_BLOCK.min(t - start);
             let q = MatRef::new(&qkv[start * 3 * w + h * hd..], len, hd, 3 * w, 1);
-            let k = MatRef::new(&qkv[w + h * hd..], t, hd, 3 * w, 1);
-            let v = MatRef::new(&qkv[2 * w + h * hd..], t, hd, 3 * w, 1);
             let mut scores = vec![0f32; len * t];
-            matmul(
-                MatMut::rows(&mut scores, len, t),
-                q,
-                k.t(),
-                false,
-                Threads::One,
-            );
-            softmax_rows(&mut scores, t);
             let mut out = vec![0f32; len * hd];
-            matmul(
-                MatMut::rows(&mut out, len, hd),
-                MatRef::rows(&scores, len, t),
-                v,
-                false,
-                Threads::One,
-            );
+            let scores_out = MatMut::rows(&mut scores, len, t);
+            match &packed {
+                None => matmul(scores_out, q, k(h).t(), false, Threads::One),
+                Some(p) => matmul_packed(scores_out, q, &p[h].0, false),
+            }
+            softmax_rows(&mut scores, t);
+            let p_mat = MatRef::rows(&scores, len, t);
+            let out_mat = MatMut::rows(&mut out, len, hd);
+            match &packed {
+                None => matmul(out_mat, p_mat, v(h), false, Threads::One),
+                Some(p) => matmul_packed(out_mat, p_mat, &p[h].1, false),
+            }
             out
         })
         .collect();
@@ -413,12 +431,62 @@ pub fn attention(qkv: &[f32], t: usize, heads: usize, hd: usize) -> Vec<f32> {
             out[at..at + hd].copy_from_slice(row);
         }
     }
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Attention in f64 by the definition, for one head layout.
+    fn attention_reference(qkv: &[f32], t: usize, heads: usize, hd: usize) -> Vec<f64> {
+        let w = heads * hd;
+        let at = |i: usize, j: usize| f64::from(qkv[i * 3 * w + j]);
+        let mut out = vec![0f64; t * w];
+        for h in 0..heads {
+            for i in 0..t {
+                let s: Vec<f64> = (0..t)
+                    .map(|j| {
+                        (0..hd)
+                            .map(|d| at(i, h * hd + d) * at(j, w + h * hd + d))
+                            .sum()
+                    })
+                    .collect();
+                let max = s.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                let e: Vec<f64> = s.iter().map(|v| (v - max).exp()).collect();
+                let z: f64 = e.iter().sum();
+                for d in 0..hd {
+                    out[i * w + h * hd + d] =
+                        (0..t).map(|j| e[j] / z * at(j, 2 * w + h * hd + d)).sum();
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn attention_matches_the_definition_in_both_precisions() {
+        let (t, heads, hd) = (300, 3, 16);
+        let qkv: Vec<f32> = (0..t * 3 * heads * hd)
+            .map(|i| ((i * 7919 % 1009) as f32) / 504.5 - 1.0)
+            .collect();
+        let want = attention_reference(&qkv, t, heads, hd);
+        for (precision, tolerance) in [(Precision::F32, 1e-5), (Precision::Bf16, 2e-2)] {
+            let got = match attention(&qkv, t, heads, hd, precision) {
+                Ok(g) => g,
+                Err(e) => {
+                    eprintln!("skipped {precision:?}: {e}");
+                    continue;
+                }
+            };
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(&g, &w)| (f64::from(g) - w).abs())
+                .fold(0f64, f64::max);
+            assert!(worst < tolerance, "{precision:?}: {worst}");
+        }
+    }
 
     #[test]
     fn exp_is_within_two_ulp_of_std() {
