@@ -7,6 +7,7 @@ mod live;
 mod model;
 mod outputs;
 mod post_args;
+mod train;
 
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -104,6 +105,15 @@ enum Command {
     /// side by side. The error of a region is pooled over every labelled frame of every clip and every
     /// column of the region.
     Eval(eval::EvalArgs),
+    /// Train the EmoFace network on a dataset: `emoface train --data DATA --out RUN/`.
+    ///
+    /// As the paper: Adam (lr 1e-5), StepLR (100 epochs, 0.995), MSE over the 174 values, batch 1
+    /// (--accumulate N averages N clips' gradients per step), the conv feature extractor frozen,
+    /// wav2vec 2.0 from a Hugging Face checkpoint (--wav2vec2) or random. Writes RUN/last.safetensors
+    /// after every epoch and RUN/best.safetensors at the best validation MAE (both load with
+    /// `animate --model`), RUN/metrics.jsonl, RUN/loss.png and the training state, from which
+    /// `--resume RUN` continues exactly, after a kill too.
+    Train(Box<train::TrainArgs>),
 }
 
 #[derive(Args)]
@@ -180,6 +190,7 @@ fn main() -> ExitCode {
         Command::Inspect(args) => model::inspect(args),
         Command::Dataset(cmd) => dataset::run(cmd),
         Command::Eval(args) => eval::eval(args),
+        Command::Train(args) => train::run(*args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -18,13 +18,13 @@ use emoface::animation::Frame;
 use emoface::emotion::EMOTION_COUNT;
 use emoface::engine::Engine;
 use emoface::{CONTROL_COUNT, Emotion, EmotionTrack, Region, Rig};
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Serialize, Serializer};
 
 use crate::dataset::{Clip, Dataset};
 use crate::{Error, Result};
 
 /// Mean absolute errors of the three regions.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Mae {
     pub full: f64,
     pub mouth: f64,

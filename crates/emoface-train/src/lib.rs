@@ -6,10 +6,21 @@
 //! - [`eval`]: mean absolute error of any [`emoface::engine::Engine`] over the full face, the mouth
 //!   area and the eye area, per emotion and overall, before post-processing (the paper's metric).
 //!
+//! - [`init`]: fresh parameters for a network config, seeded and initialised as PyTorch and
+//!   transformers initialise them, optionally with wav2vec 2.0 from a Hugging Face checkpoint.
+//! - [`optim`]: Adam with PyTorch's semantics and StepLR.
+//! - [`train`]: the training loop (batch 1 with gradient accumulation, the conv feature extractor
+//!   frozen, MSE over the 174 values), validation, checkpoints, exact resume.
+//! - [`metrics`]: the JSON-lines log and the loss-curve PNG.
+//!
 //! Every problem is an [`Error`] that names the file it is in, and the line where the file has lines.
 
 pub mod dataset;
 pub mod eval;
+pub mod init;
+pub mod metrics;
+pub mod optim;
+pub mod train;
 
 use std::path::PathBuf;
 
@@ -17,6 +28,8 @@ use thiserror::Error;
 
 pub use dataset::{CheckReport, Clip, Dataset, EmotionSummary, LoadedClip, Problem, SourceKind};
 pub use eval::{ClipScore, EvalReport, Mae, Scores, evaluate};
+pub use init::Params;
+pub use train::{Event, Outcome, Resume, StepTimes, TrainClip, TrainOptions, Trainer};
 
 /// Folder of the speech clips in the reference layout.
 pub const AUDIO_DIR: &str = "WAV";
@@ -116,6 +129,32 @@ pub enum Error {
         predicted: usize,
         labels: usize,
     },
+    /// The network could not be built, loaded or run.
+    #[error(transparent)]
+    Neural(#[from] emoface_neural::NeuralError),
+    /// The network failed on a clip.
+    #[error("{}: {source}", audio.display())]
+    Network {
+        audio: PathBuf,
+        #[source]
+        source: emoface_neural::NeuralError,
+    },
+    /// A tensor operation of the training step failed.
+    #[error("tensor computation failed: {0}")]
+    Tensor(#[from] candle_core::Error),
+    /// Training options that cannot be used together or make no sense.
+    #[error("{0}")]
+    Options(String),
+    /// A file of a training run (checkpoint, state, metrics, plot) that cannot be written.
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A training state that cannot be resumed from.
+    #[error("{}: {detail}", path.display())]
+    State { path: PathBuf, detail: String },
 }
 
 impl Error {
@@ -145,6 +184,12 @@ impl Error {
             Error::Invalid { .. } => "invalid",
             Error::Engine { .. } => "engine",
             Error::EngineFrames { .. } => "engine_frames",
+            Error::Neural(_) => "neural",
+            Error::Network { .. } => "network",
+            Error::Tensor(_) => "tensor",
+            Error::Options(_) => "options",
+            Error::Write { .. } => "write",
+            Error::State { .. } => "state",
         }
     }
 }
