@@ -166,19 +166,7 @@ pub fn inspect(args: InspectArgs) -> Result<()> {
         println!("weight norm weight_g / weight_v (older transformers)");
     }
     println!("form        {} (sizes from {sizes_from})", c.form.name());
-    println!(
-        "wav2vec 2.0 conv {:?} kernels {:?} strides {:?}; {} layers, width {}, {} heads, FFN {}; \
-         positional conv kernel {} groups {}",
-        a.conv_dim,
-        a.conv_kernel,
-        a.conv_stride,
-        a.num_hidden_layers,
-        a.hidden_size,
-        a.num_attention_heads,
-        a.intermediate_size,
-        a.num_conv_pos_embeddings,
-        a.num_conv_pos_embedding_groups
-    );
+    println!("wav2vec 2.0 {a}");
     println!("emotion     embedding {} -> {}", c.emotion_dim, c.d_model);
     println!(
         "Audio2Rig   {} layers, width {}, {} heads, FFN {}",

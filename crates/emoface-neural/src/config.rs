@@ -115,6 +115,27 @@ impl Wav2Vec2Config {
     }
 }
 
+/// The sizes in one line, for `inspect` and for messages that compare two configs.
+impl std::fmt::Display for Wav2Vec2Config {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "conv {:?} kernels {:?} strides {:?}; {} layers, width {}, {} heads, FFN {}; \
+             positional conv kernel {} groups {}; eps {}",
+            self.conv_dim,
+            self.conv_kernel,
+            self.conv_stride,
+            self.num_hidden_layers,
+            self.hidden_size,
+            self.num_attention_heads,
+            self.intermediate_size,
+            self.num_conv_pos_embeddings,
+            self.num_conv_pos_embedding_groups,
+            self.layer_norm_eps
+        )
+    }
+}
+
 /// Everything that fixes the network's shape and behaviour.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EmoFaceConfig {

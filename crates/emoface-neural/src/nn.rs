@@ -39,6 +39,11 @@ fn on_cpu<R>(ts: &[&Tensor], f: impl FnOnce(&[&[f32]]) -> R) -> Option<R> {
     Some(f(&slices))
 }
 
+/// [`on_cpu`] for inputs already brought to the host with [`host`], where it cannot decline.
+fn on_host<R>(ts: &[&Tensor], f: impl FnOnce(&[&[f32]]) -> R) -> Result<R> {
+    on_cpu(ts, f).ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))
+}
+
 fn cpu_tensor(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
     Ok(Tensor::from_vec(data, (rows, cols), &Device::Cpu)?)
 }
@@ -207,7 +212,7 @@ impl Linear {
                 let b = self.b.as_ref().map(host).transpose()?;
                 let mut inputs = vec![&x];
                 inputs.extend(b.as_ref());
-                let y = on_cpu(&inputs, |s| {
+                let y = on_host(&inputs, |s| {
                     let mut y = vec![0f32; rows * out_dim];
                     if let Some(b) = s.get(1) {
                         cpu::fill_rows(&mut y, b);
@@ -220,8 +225,7 @@ impl Linear {
                     );
                     act.apply_cpu(&mut y);
                     y
-                })
-                .ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))?;
+                })?;
                 cpu_tensor(y, rows, out_dim)
             }
             Matrix::Tensor(w) => {
@@ -367,7 +371,7 @@ impl Conv {
         match &self.wk {
             Matrix::Packed(w) => {
                 let x = host(x)?;
-                let y = on_cpu(&[&x], |d| {
+                let y = on_host(&[&x], |d| {
                     let mut y = vec![0f32; l_out * c_out];
                     cpu::matmul_packed(
                         MatMut::rows(&mut y, l_out, c_out),
@@ -377,8 +381,7 @@ impl Conv {
                     );
                     act.apply_cpu(&mut y);
                     y
-                })
-                .ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))?;
+                })?;
                 cpu_tensor(y, l_out, c_out)
             }
             Matrix::Tensor(wk) => {
@@ -447,7 +450,7 @@ impl GroupedConv {
         match &self.wk {
             GroupWeights::Packed(ws) => {
                 let (x, b) = (host(x)?, host(&self.b)?);
-                let y = on_cpu(&[&x, &b], |d| {
+                let y = on_host(&[&x, &b], |d| {
                     let mut y = vec![0f32; t * c];
                     cpu::fill_rows(&mut y, d[1]);
                     let mut xg = vec![0f32; (t + 2 * pad) * cg];
@@ -468,8 +471,7 @@ impl GroupedConv {
                     }
                     cpu::gelu(&mut y);
                     y
-                })
-                .ok_or_else(|| NeuralError::Config("input not readable on the CPU".into()))?;
+                })?;
                 cpu_tensor(y, t, c)
             }
             GroupWeights::Tensor(wk) => {

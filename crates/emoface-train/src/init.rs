@@ -185,9 +185,8 @@ impl Params {
     ) -> Result<Vec<String>> {
         if hf != &config.audio {
             return Err(Error::Options(format!(
-                "the wav2vec 2.0 checkpoint's sizes ({}) are not the model's ({})",
-                describe_audio(hf),
-                describe_audio(&config.audio)
+                "the wav2vec 2.0 checkpoint's sizes ({hf}) are not the model's ({})",
+                config.audio
             )));
         }
         let mut seen = std::collections::BTreeSet::new();
@@ -228,24 +227,6 @@ impl Params {
         *slot = value;
         Ok(())
     }
-}
-
-/// Sizes of a wav2vec 2.0 config, for messages.
-pub fn describe_audio(a: &Wav2Vec2Config) -> String {
-    format!(
-        "conv {:?} kernels {:?} strides {:?}, {} layers, width {}, {} heads, FFN {}, positional \
-         conv {} / {} groups, eps {}",
-        a.conv_dim,
-        a.conv_kernel,
-        a.conv_stride,
-        a.num_hidden_layers,
-        a.hidden_size,
-        a.num_attention_heads,
-        a.intermediate_size,
-        a.num_conv_pos_embeddings,
-        a.num_conv_pos_embedding_groups,
-        a.layer_norm_eps
-    )
 }
 
 /// `w` as weight norm over dim 2: `g = ||w||` over dims 0 and 1 (`(1, 1, k)`), `v = w`.
