@@ -11,9 +11,52 @@ use emoface::engine::{AcousticEngine, Engine};
 use emoface::live_link::LiveLinkSender;
 use emoface::stream::LiveStream;
 use emoface::{EmotionLevel, EmotionTrack};
+use emoface_neural::{EmoFace, LongAudio, NeuralEngine, StreamSettings};
 use emoface_server::Limits;
 
+use crate::model::PrecisionArg;
 use crate::post_args::PostArgs;
+
+/// `serve` and `live` flags that select the neural engine and set its stream.
+#[derive(Args)]
+pub struct StreamModelArgs {
+    /// EmoFace checkpoint (.pth or .safetensors): stream the neural network instead of the
+    /// weights-free engine.
+    #[arg(long, value_name = "MODEL")]
+    model: Option<PathBuf>,
+    /// Arithmetic of the weight products; only bf16 (Intel AMX) keeps up live on 2 cores.
+    #[arg(long, requires = "model", value_enum, default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+    /// Seconds of audio in each window of the neural stream [default: 1].
+    #[arg(long, requires = "model", value_name = "SECONDS")]
+    context_s: Option<f64>,
+    /// Frames the neural stream makes per window (60 fps) [default: 6 in bf16, 15 in f32].
+    #[arg(long, requires = "model", value_name = "FRAMES")]
+    hop_frames: Option<usize>,
+    /// Seconds of audio past a hop's last frame that its window waits for [default: 0].
+    #[arg(long, requires = "model", value_name = "SECONDS")]
+    lookahead_s: Option<f64>,
+}
+
+impl StreamModelArgs {
+    /// The neural engine when `--model` is given, else the weights-free one.
+    fn engine(&self) -> Result<Box<dyn Engine + Send + Sync>> {
+        let Some(path) = &self.model else {
+            return Ok(Box::new(AcousticEngine::default()));
+        };
+        let model = EmoFace::load_with(path, self.precision.into())
+            .with_context(|| format!("{}", path.display()))?;
+        let defaults = StreamSettings::for_precision(model.precision());
+        let settings = StreamSettings {
+            context_s: self.context_s.unwrap_or(defaults.context_s),
+            hop_frames: self.hop_frames.unwrap_or(defaults.hop_frames),
+            lookahead_s: self.lookahead_s.unwrap_or(defaults.lookahead_s),
+        };
+        Ok(Box::new(
+            NeuralEngine::new(model, LongAudio::Auto)?.with_stream_settings(settings)?,
+        ))
+    }
+}
 
 #[derive(Args)]
 pub struct ServeArgs {
@@ -38,6 +81,8 @@ pub struct ServeArgs {
     /// A live session that sends nothing for this long is closed, in seconds.
     #[arg(long, default_value_t = 30)]
     idle_timeout_s: u64,
+    #[command(flatten)]
+    engine: StreamModelArgs,
 }
 
 pub fn serve(args: ServeArgs) -> Result<()> {
@@ -51,8 +96,9 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         idle_timeout: Duration::from_secs(args.idle_timeout_s),
         ..defaults
     };
+    let engine = args.engine.engine()?;
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
-    runtime.block_on(emoface_server::serve(args.addr, emoface_server::default_engine(), limits, |addr| {
+    runtime.block_on(emoface_server::serve(args.addr, engine, limits, |addr| {
         eprintln!("emoface listening on http://{addr} (POST /v1/animate, WebSocket /v1/stream; Ctrl-C stops)");
     }))?;
     Ok(())
@@ -89,6 +135,8 @@ pub struct LiveArgs {
     #[arg(long, default_value_t = 10)]
     chunk_ms: u64,
     #[command(flatten)]
+    engine: StreamModelArgs,
+    #[command(flatten)]
     post: PostArgs,
 }
 
@@ -98,9 +146,9 @@ pub fn live(args: LiveArgs) -> Result<()> {
     if args.chunk_ms == 0 {
         bail!("--chunk-ms must be at least 1");
     }
-    let engine = AcousticEngine::default();
+    let engine = args.engine.engine()?;
     let mut sender = LiveLinkSender::new(args.live_link, &args.subject)?;
-    let mut live = LiveStream::new(&engine as &dyn Engine, emotion, &post)?;
+    let mut live = LiveStream::new(engine.as_ref(), emotion, &post)?;
     eprintln!(
         "streaming to Live Link at {} as \"{}\" (algorithmic latency {:.0} ms)",
         args.live_link,

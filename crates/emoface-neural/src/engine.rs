@@ -8,14 +8,17 @@
 //!   of the exact path; only the transformer layers run in overlapping windows (by default 20 s,
 //!   2 s overlap), cross-faded with a raised cosine across the overlap. Memory is bounded by the
 //!   window. Its distance from the exact path is measured in the README.
+//! - **Streaming** ([`Engine::stream`]): a [`NeuralStream`] with the engine's [`StreamSettings`],
+//!   which runs the whole network on short windows as the audio arrives.
 
 use emoface::animation::{Animation, FPS, Frame};
 use emoface::audio::Speech;
 use emoface::emotion::{EmotionTrack, EmotionWeights};
-use emoface::engine::{Engine, EngineError, Progress};
+use emoface::engine::{Engine, EngineError, EngineStream, Progress};
 
 use crate::NeuralError;
 use crate::model::EmoFace;
+use crate::stream::{NeuralStream, StreamSettings};
 
 /// Clips up to this long run exactly under [`LongAudio::Auto`]: the reference's own chunk length.
 pub const AUTO_EXACT_MAX_S: f64 = 60.0;
@@ -36,6 +39,7 @@ pub enum LongAudio {
 pub struct NeuralEngine {
     model: EmoFace,
     long: LongAudio,
+    stream: StreamSettings,
 }
 
 impl NeuralEngine {
@@ -57,7 +61,22 @@ impl NeuralEngine {
                 )));
             }
         }
-        Ok(Self { model, long })
+        Ok(Self {
+            stream: StreamSettings::for_precision(model.precision()),
+            model,
+            long,
+        })
+    }
+
+    /// The same engine, streaming ([`Engine::stream`]) with `settings` (checked against the model).
+    pub fn with_stream_settings(mut self, settings: StreamSettings) -> Result<Self, NeuralError> {
+        settings.validate(&self.model)?;
+        self.stream = settings;
+        Ok(self)
+    }
+
+    pub fn stream_settings(&self) -> &StreamSettings {
+        &self.stream
     }
 
     pub fn model(&self) -> &EmoFace {
@@ -193,6 +212,13 @@ impl Engine for NeuralEngine {
             .run(&speech.normalised(), &weights, progress)
             .map_err(|e| EngineError::Run(e.to_string()))?;
         Ok(Animation::new(FPS, frames))
+    }
+
+    /// A [`NeuralStream`] with this engine's [`StreamSettings`].
+    fn stream(&self, emotion: EmotionTrack) -> Result<Box<dyn EngineStream + '_>, EngineError> {
+        let stream = NeuralStream::new(&self.model, &self.stream, emotion)
+            .map_err(crate::stream::engine_error)?;
+        Ok(Box::new(stream))
     }
 }
 

@@ -3,8 +3,9 @@
 //! One module per component, named as the checkpoint's key tree:
 //! [`audio_encoder`] (`audio_encoder.*`, wav2vec 2.0), [`emotion_encoder`] (`embed`, `emotion.*`),
 //! [`audio2rig`] (`encoder.*`, both forms), [`model`] (the forward that joins them with `in_fn`,
-//! `pos_encoder` and `out_fn`), [`checkpoint`] (reading and writing), [`config`] (sizes and form)
-//! and [`engine`] (the [`emoface::engine::Engine`], with exact and windowed long-audio paths).
+//! `pos_encoder` and `out_fn`), [`checkpoint`] (reading and writing), [`config`] (sizes and form),
+//! [`engine`] (the [`emoface::engine::Engine`], with exact and windowed long-audio paths) and
+//! [`stream`] (the engine on a live stream, with a windowed audio encoder).
 
 pub mod audio2rig;
 pub mod audio_encoder;
@@ -15,6 +16,7 @@ pub mod emotion_encoder;
 pub mod engine;
 pub mod model;
 mod nn;
+pub mod stream;
 
 pub use cpu::amx_available;
 pub use nn::Precision;
@@ -26,6 +28,7 @@ use thiserror::Error;
 pub use config::{EmoFaceConfig, Form, Wav2Vec2Config};
 pub use engine::{LongAudio, NeuralEngine};
 pub use model::EmoFace;
+pub use stream::{NeuralStream, StreamSettings};
 
 /// Everything that can go wrong loading or running the network.
 #[derive(Debug, Error)]
@@ -50,6 +53,8 @@ pub enum NeuralError {
     },
     #[error("model config: {0}")]
     Config(String),
+    #[error("invalid stream settings: {0}")]
+    StreamSettings(String),
     #[error("clip of {samples} samples is shorter than the {min} (at 16 kHz) the network needs")]
     TooShort { samples: usize, min: usize },
     #[error("tensor computation failed: {0}")]

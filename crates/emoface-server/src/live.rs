@@ -128,6 +128,17 @@ fn decode(encoding: Encoding, pending: &mut Vec<u8>, bytes: &[u8]) -> Result<Vec
     Ok(samples)
 }
 
+/// Engine work inside a session: the neural engine computes for tens of milliseconds a hop, so
+/// on a multi-threaded runtime the worker hands its other tasks on while it does.
+fn blocking<T>(work: impl FnOnce() -> T) -> T {
+    use tokio::runtime::{Handle, RuntimeFlavor};
+    if Handle::current().runtime_flavor() == RuntimeFlavor::MultiThread {
+        tokio::task::block_in_place(work)
+    } else {
+        work()
+    }
+}
+
 async fn run_session(
     socket: &mut WebSocket,
     state: &AppState,
@@ -170,7 +181,7 @@ async fn run_session(
                         state.limits.max_clip_s
                     ));
                 }
-                live.push(&samples).map_err(|e| e.to_string())?
+                blocking(|| live.push(&samples)).map_err(|e| e.to_string())?
             }
             Message::Text(text) => match serde_json::from_str::<Control>(&text) {
                 Ok(Control::Emotion { emotion }) => {
@@ -179,7 +190,7 @@ async fn run_session(
                     continue;
                 }
                 Ok(Control::End) => {
-                    let last = live.finish().map_err(|e| e.to_string())?;
+                    let last = blocking(|| live.finish()).map_err(|e| e.to_string())?;
                     let n = last.len();
                     if n > 0 && !send_json(socket, frames_message(sent, &last)).await {
                         return Ok(());
