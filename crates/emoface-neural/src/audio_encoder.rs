@@ -59,33 +59,70 @@ impl FeatureExtractor {
     /// its receptive field needs: memory stays bounded for any length. Layer 0's GroupNorm
     /// normalises each channel over the whole clip, so a first pass gathers those statistics.
     pub fn forward(&self, samples: &[f32]) -> Result<Tensor> {
-        let (field, hop) = (self.receptive_field(), self.hop());
-        let frames = (samples.len() - field) / hop + 1;
+        let mut moments = self.layer0_moments();
+        self.add_layer0_moments(samples, &mut moments)?;
+        self.forward_with(samples, &moments, GROUP_NORM_EPS)
+    }
+
+    /// No layer-0 frames yet: the statistics to accumulate with [`FeatureExtractor::add_layer0_moments`].
+    pub fn layer0_moments(&self) -> Layer0Moments {
+        let c = self.norm_w.dims1().unwrap_or(0);
+        Layer0Moments {
+            frames: 0,
+            sum: vec![0.0; c],
+            sq: vec![0.0; c],
+        }
+    }
+
+    /// Add layer 0's output on `samples` to `moments`: the frames that start at every multiple of
+    /// the stride and end within `samples` (the reference's layer 0 on exactly these samples).
+    pub fn add_layer0_moments(&self, samples: &[f32], moments: &mut Layer0Moments) -> Result<()> {
         let layer0 = &self.convs[0];
-        let column = |span: &[f32]| Tensor::from_slice(span, (span.len(), 1), &Device::Cpu);
-        // Layer 0 over exactly the samples the reference's layer 0 sees (its output frames start at
-        // every multiple of the stride, the last one ending at or before the end of the clip).
-        let l0_len = layer0.out_len(samples.len());
-        let c0 = self.norm_w.dim(0)?;
-        let (mut sum, mut sq) = (vec![0f64; c0], vec![0f64; c0]);
         let (k0, s0) = (layer0.kernel(), layer0.stride());
+        let l0_len = layer0.out_len(samples.len());
         let mut at = 0;
         while at < l0_len {
             let n = (l0_len - at).min(LAYER0_CHUNK);
             let span = &samples[at * s0..(at + n - 1) * s0 + k0];
             let y = layer0.forward_act(&column(span)?, Activation::None)?;
-            column_moments(&y, &mut sum, &mut sq)?;
+            column_moments(&y, &mut moments.sum, &mut moments.sq)?;
             at += n;
         }
-        let n = l0_len as f64;
-        let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
-        let inv_std: Vec<f32> = sum
+        moments.frames += l0_len;
+        Ok(())
+    }
+
+    /// [`FeatureExtractor::forward`] with layer 0's GroupNorm statistics given: `moments` of its
+    /// output, and its epsilon in the units of `samples` ([`GROUP_NORM_EPS`] for normalised
+    /// samples). Layer 0 is a conv without bias, so normalising the input by `(x - m) / s` only
+    /// shifts and scales its output per channel, which the GroupNorm undoes but for its epsilon:
+    /// raw samples with `eps = GROUP_NORM_EPS * s^2` give the normalised samples' features.
+    pub fn forward_with(
+        &self,
+        samples: &[f32],
+        moments: &Layer0Moments,
+        eps: f64,
+    ) -> Result<Tensor> {
+        let (field, hop) = (self.receptive_field(), self.hop());
+        if samples.len() < field {
+            return Err(NeuralError::TooShort {
+                samples: samples.len(),
+                min: field,
+            });
+        }
+        let frames = (samples.len() - field) / hop + 1;
+        let c0 = moments.sum.len();
+        let n = moments.frames.max(1) as f64;
+        let mean: Vec<f32> = moments.sum.iter().map(|s| (s / n) as f32).collect();
+        let inv_std: Vec<f32> = moments
+            .sum
             .iter()
-            .zip(&sq)
-            .map(|(s, q)| (1.0 / ((q / n - (s / n).powi(2)).max(0.0) + 1e-5).sqrt()) as f32)
+            .zip(&moments.sq)
+            .map(|(s, q)| (1.0 / ((q / n - (s / n).powi(2)).max(0.0) + eps).sqrt()) as f32)
             .collect();
         let mean = Tensor::from_vec(mean, c0, &Device::Cpu)?;
         let scale = Tensor::from_vec(inv_std, c0, &Device::Cpu)?.mul(&self.norm_w)?;
+        let layer0 = &self.convs[0];
         let mut out = Vec::with_capacity(frames.div_ceil(CONV_CHUNK));
         for j0 in (0..frames).step_by(CONV_CHUNK) {
             let j1 = (j0 + CONV_CHUNK).min(frames);
@@ -112,6 +149,23 @@ impl FeatureExtractor {
     pub fn hop(&self) -> usize {
         self.convs.iter().map(Conv::stride).product()
     }
+}
+
+/// Per-channel sums of layer 0's output over its frames: the statistics of its GroupNorm, which
+/// the offline forward takes over the whole clip and a stream over the audio heard so far.
+#[derive(Clone, Debug)]
+pub struct Layer0Moments {
+    frames: usize,
+    sum: Vec<f64>,
+    sq: Vec<f64>,
+}
+
+/// Layer 0's GroupNorm epsilon (torch's default), for normalised samples.
+pub const GROUP_NORM_EPS: f64 = 1e-5;
+
+/// Samples as a `(N, 1)` time-major column, layer 0's input.
+fn column(span: &[f32]) -> Result<Tensor> {
+    Ok(Tensor::from_slice(span, (span.len(), 1), &Device::Cpu)?)
 }
 
 /// Output frames of the conv stack per chunk (20 s): large GEMMs, bounded memory.

@@ -6,13 +6,14 @@
 //!            encoder} ─> in_fn ─> + positional encoding ─> + emotion ─> encoder (Audio2Rig) ─> out_fn
 //! ```
 
+use std::ops::Range;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use emoface::emotion::EmotionWeights;
 
 use crate::NeuralError;
-use crate::audio_encoder::Wav2Vec2;
+use crate::audio_encoder::{FeatureExtractor, Wav2Vec2};
 use crate::audio2rig::Audio2Rig;
 use crate::checkpoint::{self, Weights};
 use crate::config::{CONTROLS, EmoFaceConfig, Form};
@@ -139,16 +140,51 @@ impl EmoFace {
         first: usize,
         weights: &[EmotionWeights],
     ) -> Result<Tensor> {
+        self.decode_rows(features, first, weights, 0..features.dim(0)?)
+    }
+
+    /// [`EmoFace::decode`]'s rows `rows` only, `(rows.len(), 174)`. wav2vec 2.0 still encodes
+    /// every row (they attend to each other); in the reference form Audio2Rig treats each frame
+    /// on its own, so only the asked rows go through it.
+    pub fn decode_rows(
+        &self,
+        features: &Tensor,
+        first: usize,
+        weights: &[EmotionWeights],
+        rows: Range<usize>,
+    ) -> Result<Tensor> {
         let t = features.dim(0)?;
+        if rows.start >= rows.end || rows.end > t || weights.len() != t {
+            return Err(NeuralError::Config(format!(
+                "rows {rows:?} of {t} features with {} emotion weights",
+                weights.len()
+            )));
+        }
         let hidden = self.audio_encoder.encode(features)?;
-        let x = self.in_fn.forward(&hidden)?;
         let x = match self.config.form {
-            Form::Reference => x.broadcast_add(&self.positions(0, 1)?)?,
-            Form::Intended => (x + self.positions(first, first + t)?)?,
+            Form::Reference => {
+                let x = self
+                    .in_fn
+                    .forward(&hidden.narrow(0, rows.start, rows.len())?)?;
+                let x = x.broadcast_add(&self.positions(0, 1)?)?;
+                let x = (x + self.emotion.forward(&weights[rows.clone()])?)?;
+                self.encoder.forward(&x)?
+            }
+            Form::Intended => {
+                let x = self.in_fn.forward(&hidden)?;
+                let x = (x + self.positions(first, first + t)?)?;
+                let x = (x + self.emotion.forward(weights)?)?;
+                self.encoder
+                    .forward(&x)?
+                    .narrow(0, rows.start, rows.len())?
+            }
         };
-        let x = (x + self.emotion.forward(weights)?)?;
-        let x = self.encoder.forward(&x)?;
         self.out_fn.forward(&x)
+    }
+
+    /// The conv stack (`audio_encoder.feature_extractor`), for callers that run it in pieces.
+    pub fn feature_extractor(&self) -> &FeatureExtractor {
+        &self.audio_encoder.feature_extractor
     }
 
     /// Rows `from..to` of the sinusoidal table: the stored buffer's, computed beyond it.

@@ -192,3 +192,59 @@ fn differentiable_path_matches_and_reaches_every_parameter() {
         }
     }
 }
+
+/// The pieces a stream runs: the conv stack on raw (unnormalised) samples with layer 0's
+/// statistics given and its epsilon scaled by the input's variance, then only some rows decoded.
+/// Both forms must give PyTorch's rows of the whole-clip forward.
+#[test]
+fn raw_samples_and_a_range_of_rows_give_the_reference_rows() {
+    use emoface_neural::audio_encoder::GROUP_NORM_EPS;
+    use emoface_neural::model::interpolate_align_corners;
+    let w = checkpoint::load(&fixture("tiny_a.pth")).unwrap();
+    let expected = read("tiny_a_outputs.safetensors");
+    for form in [Form::Reference, Form::Intended] {
+        let mut config = EmoFace::from_weights(&w).unwrap().config().clone();
+        config.form = form;
+        let model = EmoFace::with_config(&w, config, emoface_neural::Precision::F32).unwrap();
+        for (i, case) in cases().iter().enumerate() {
+            let n = case.raw.len() as f64;
+            let mean = case.raw.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
+            let var = case
+                .raw
+                .iter()
+                .map(|&x| (f64::from(x) - mean).powi(2))
+                .sum::<f64>()
+                / n;
+            let extractor = model.feature_extractor();
+            let mut moments = extractor.layer0_moments();
+            extractor
+                .add_layer0_moments(&case.raw, &mut moments)
+                .unwrap();
+            let conv = extractor
+                .forward_with(&case.raw, &moments, GROUP_NORM_EPS * (var + 1e-7))
+                .unwrap();
+            let t = case.weights.len();
+            let features = interpolate_align_corners(&conv, t).unwrap();
+            let rows = t / 3..(2 * t / 3).max(t / 3 + 1);
+            let y = model
+                .decode_rows(&features, 0, &case.weights, rows.clone())
+                .unwrap();
+            let want = expected[&format!("case{i}.{}", form.name())]
+                .narrow(0, rows.start, rows.len())
+                .unwrap();
+            let d = max_abs_diff(&y, &want);
+            eprintln!("case {i} {} rows {rows:?} of {t}: {d:.3e}", form.name());
+            assert!(d <= TOLERANCE, "case {i} {}: {d}", form.name());
+        }
+    }
+    let model = EmoFace::from_weights(&w).unwrap();
+    let case = &cases()[1];
+    let f = model
+        .features(&emoface::audio::normalise(&case.raw), case.weights.len())
+        .unwrap();
+    let t = case.weights.len();
+    let backwards = std::ops::Range { start: 2, end: 1 };
+    for rows in [0..0, backwards, 0..t + 1] {
+        assert!(model.decode_rows(&f, 0, &case.weights, rows).is_err());
+    }
+}
