@@ -74,12 +74,26 @@ impl FeatureExtractor {
         }
     }
 
+    /// Layer 0's stride and kernel, in samples.
+    pub fn layer0_shape(&self) -> (usize, usize) {
+        (self.convs[0].stride(), self.convs[0].kernel())
+    }
+
+    /// Layer 0's output frames on `samples` samples.
+    pub fn layer0_frames(&self, samples: usize) -> usize {
+        if samples < self.convs[0].kernel() {
+            0
+        } else {
+            self.convs[0].out_len(samples)
+        }
+    }
+
     /// Add layer 0's output on `samples` to `moments`: the frames that start at every multiple of
     /// the stride and end within `samples` (the reference's layer 0 on exactly these samples).
     pub fn add_layer0_moments(&self, samples: &[f32], moments: &mut Layer0Moments) -> Result<()> {
         let layer0 = &self.convs[0];
         let (k0, s0) = (layer0.kernel(), layer0.stride());
-        let l0_len = layer0.out_len(samples.len());
+        let l0_len = self.layer0_frames(samples.len());
         let mut at = 0;
         while at < l0_len {
             let n = (l0_len - at).min(LAYER0_CHUNK);

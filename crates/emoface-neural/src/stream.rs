@@ -4,28 +4,33 @@
 //! Frames are made `hop_frames` at a time. Hop `k` holds frames `f0 = k * hop .. f1 = f0 + hop`; it
 //! runs once `lookahead_s` of audio beyond the end of frame `f1 - 1` has arrived (and at least the
 //! conv frame that frame `f1 - 1` interpolates from). It then runs the network on a window of
-//! `context_s` seconds of audio ending there: [`EmoFace::features`] on the window (layer 0's
-//! GroupNorm statistics are then the window's), the conv frames interpolated to 60 fps on the
-//! clip's time grid, and [`EmoFace::decode`] on every 60 fps row the window covers; the hop's rows
-//! are emitted. The window's samples are normalised with the running mean and variance of all the
-//! audio up to the window's end (offline: the whole clip's). Only the samples the next window needs
-//! are kept. [`EngineStream::finish`] runs one last window ending at the clip's end for the frames
-//! left, up to `T = frame_count(samples)`, exactly once.
+//! `context_s` seconds of audio ending there: the window's conv frames, interpolated to 60 fps on
+//! the clip's time grid, go through wav2vec 2.0's transformer ([`EmoFace::decode_rows`]), and the
+//! hop's rows come out (in the reference form only those rows go through Audio2Rig).
+//!
+//! The conv stack is local (each conv frame reads 400 samples) but for two statistics that the
+//! offline engine takes over the whole clip: the input normalisation's mean and variance and layer
+//! 0's GroupNorm (each channel normalised over time). The stream takes both over all the audio
+//! heard up to the hop, running sums in f64, and computes each conv frame once, when a window
+//! first needs it, with the statistics heard by then (layer 0 on raw samples with its epsilon
+//! scaled by the input's variance, which equals layer 0 on normalised samples:
+//! [`crate::audio_encoder::FeatureExtractor::forward_with`]). Only the samples and conv frames later
+//! windows need are kept. [`EngineStream::finish`] runs one last window ending at the clip's end
+//! for the frames left, up to `T = frame_count(samples)`, exactly once, its new conv frames with
+//! the whole clip's statistics.
 //!
 //! Every window is a fixed function of the samples (it starts and ends at sample indices fixed by
-//! the hop index alone), so the output does not depend on how the audio is chunked: it is bit for
-//! bit the same for 1-sample, 10 ms or 1 s chunks.
+//! the hop index alone, and so do the statistics), so the output does not depend on how the audio
+//! is chunked: it is bit for bit the same for 1-sample, 10 ms or 1 s chunks.
 //!
 //! # Distance from the offline engine
 //! The stream differs from [`crate::NeuralEngine`]'s output in two parts, which
 //! [`offline_on_stream_grid`] separates (the offline network on the whole clip, on the stream's
 //! time grid):
 //! - **the window**: wav2vec 2.0's transformer (and its positional conv, which spans about +-1 s)
-//!   attends only within the window and sees only `lookahead_s` past a hop's last frame; and layer
-//!   0's GroupNorm normalises each channel over the window, not the clip (a window of silence is
-//!   scaled up to look like speech). The input normalisation hardly matters: layer 0 is a conv
-//!   without bias followed by that GroupNorm, so the input's offset and scale only reach the output
-//!   through the norm's `1e-5`.
+//!   attends only within the window and sees only `lookahead_s` past a hop's last frame; and the
+//!   statistics are the audio's so far, not the clip's (at a speech onset after silence they
+//!   differ most).
 //! - **the time grid**. Offline, frame `g` reads the conv features at position
 //!   `g * (L - 1) / (T - 1)` (linear interpolation with `align_corners` over the whole clip, `L`
 //!   conv frames, `T` video frames), which depends on the clip's length. A stream does not know the
@@ -45,14 +50,17 @@
 //! the look-ahead, and for the end of the receptive field (25 ms) of the conv frame it reads, with
 //! the window's end rounded up to the conv grid (up to 20 ms). Compute time comes on top.
 
+use std::ops::Range;
+
 use candle_core::{Device, Tensor};
 use emoface::CONTROL_COUNT;
 use emoface::animation::{FPS, Frame};
-use emoface::audio::{SAMPLE_RATE, frame_count, normalise};
+use emoface::audio::{NORMALISE_EPS, SAMPLE_RATE, frame_count, normalise};
 use emoface::emotion::EmotionTrack;
 use emoface::engine::{EngineError, EngineStream};
 use serde::{Deserialize, Serialize};
 
+use crate::audio_encoder::{GROUP_NORM_EPS, Layer0Moments};
 use crate::model::EmoFace;
 use crate::{NeuralError, Precision};
 
@@ -246,9 +254,16 @@ pub struct NeuralStream<'a> {
     buffer: Vec<f32>,
     offset: usize,
     received: usize,
-    /// Running mean and variance of every sample before `norm_to`, for the input normalisation.
-    norm: Moments,
-    norm_to: usize,
+    /// Moments of the raw samples before `heard` (the input normalisation's) and of layer 0's
+    /// output on them (its GroupNorm's): the clip's statistics as far as it has been heard.
+    input: Moments,
+    layer0: Layer0Moments,
+    heard: usize,
+    /// Conv frames `conv_offset..conv_done`, each computed once, `channels` values a frame.
+    conv: Vec<f32>,
+    channels: usize,
+    conv_offset: usize,
+    conv_done: usize,
     hops: usize,
     emitted: usize,
     finished: bool,
@@ -268,59 +283,108 @@ impl<'a> NeuralStream<'a> {
             buffer: Vec::new(),
             offset: 0,
             received: 0,
-            norm: Moments::default(),
-            norm_to: 0,
+            input: Moments::default(),
+            layer0: model.feature_extractor().layer0_moments(),
+            heard: 0,
+            conv: Vec::new(),
+            channels: conv_channels(model),
+            conv_offset: 0,
+            conv_done: 0,
             hops: 0,
             emitted: 0,
             finished: false,
         })
     }
 
-    /// Samples held now (the window's span, plus what arrived since).
+    /// Samples held now (what the conv frames and statistics still need, plus what arrived since).
     pub fn buffered(&self) -> usize {
         self.buffer.len()
     }
 
-    /// Run the window of conv frames `j_lo..=j_hi` and return its frames `from..to`.
-    ///
-    /// The window is normalised with the mean and variance of all the audio up to its end, the
-    /// stream's best estimate of the clip's, which the offline engine uses.
+    /// Raw samples `from..to` (absolute indices).
+    fn samples(&self, from: usize, to: usize) -> &[f32] {
+        &self.buffer[from - self.offset..to - self.offset]
+    }
+
+    /// Take the samples up to `end` into the statistics: the input's moments, and layer 0's
+    /// output frames that end by then.
+    fn hear(&mut self, end: usize) -> Result<(), NeuralError> {
+        if end <= self.heard {
+            return Ok(());
+        }
+        for &x in &self.buffer[self.heard - self.offset..end - self.offset] {
+            self.input.add(x);
+        }
+        let extractor = self.model.feature_extractor();
+        let (stride, kernel) = extractor.layer0_shape();
+        let done = extractor.layer0_frames(self.heard);
+        let to = extractor.layer0_frames(end);
+        if to > done {
+            let span =
+                &self.buffer[done * stride - self.offset..(to - 1) * stride + kernel - self.offset];
+            extractor.add_layer0_moments(span, &mut self.layer0)?;
+        }
+        self.heard = end;
+        Ok(())
+    }
+
+    /// Compute conv frames up to `j_hi` (inclusive) that are not yet known, with the statistics
+    /// heard so far.
+    fn convolve(&mut self, j_hi: usize) -> Result<(), NeuralError> {
+        if j_hi < self.conv_done {
+            return Ok(());
+        }
+        let p = &self.plan;
+        let (start, end) = (self.conv_done * p.conv_hop, j_hi * p.conv_hop + p.field);
+        let (_, var) = self.input.mean_var();
+        let eps = GROUP_NORM_EPS * (var + NORMALISE_EPS);
+        let frames = self.model.feature_extractor().forward_with(
+            self.samples(start, end),
+            &self.layer0,
+            eps,
+        )?;
+        self.conv.extend(frames.flatten_all()?.to_vec1::<f32>()?);
+        self.conv_done = j_hi + 1;
+        Ok(())
+    }
+
+    /// Run the window of conv frames `j_lo..=j_hi` (heard up to its end) and return its frames
+    /// `from..to`.
     fn window(
         &mut self,
         j_lo: usize,
         j_hi: usize,
         rows_end: usize,
-        from: usize,
-        to: usize,
+        emit: Range<usize>,
     ) -> Result<Vec<Frame>, NeuralError> {
-        let p = &self.plan;
-        let (start, end) = (j_lo * p.conv_hop, j_hi * p.conv_hop + p.field);
-        let new = self.norm_to.clamp(self.offset, end);
-        for &x in &self.buffer[new - self.offset..end - self.offset] {
-            self.norm.add(x);
-        }
-        self.norm_to = self.norm_to.max(end);
-        let (mean, std) = self.norm.mean_std();
-        let x: Vec<f32> = self.buffer[start - self.offset..end - self.offset]
-            .iter()
-            .map(|&x| ((f64::from(x) - mean) / std) as f32)
-            .collect();
+        self.convolve(j_hi)?;
+        let conv = &self.conv[(j_lo - self.conv_offset) * self.channels..];
         let rows = Rows {
             j_lo,
             j_hi,
             end: rows_end,
         };
-        run_window(self.model, &self.emotion, &x, rows, from..to)
+        run_window(self.model, &self.emotion, conv, rows, emit)
     }
 
-    /// Drop the samples no later window needs.
+    /// Drop the samples and conv frames no later window needs.
     fn trim(&mut self) {
-        let keep = self.plan.j_lo(self.hops).saturating_sub(KEEP_MARGIN) * self.plan.conv_hop;
-        let keep = keep.min(self.norm_to);
+        let p = &self.plan;
+        let extractor = self.model.feature_extractor();
+        let next_layer0 = extractor.layer0_frames(self.heard) * extractor.layer0_shape().0;
+        let keep = (self.conv_done * p.conv_hop).min(next_layer0);
         if keep > self.offset {
             let drop = (keep - self.offset).min(self.buffer.len());
             self.buffer.drain(..drop);
             self.offset += drop;
+        }
+        // The last window may end early, at the clip's end, and so start early too.
+        let keep = p
+            .j_lo(self.hops)
+            .min(self.conv_done.saturating_sub(KEEP_MARGIN));
+        if keep > self.conv_offset {
+            self.conv.drain(..(keep - self.conv_offset) * self.channels);
+            self.conv_offset = keep;
         }
     }
 
@@ -331,10 +395,11 @@ impl<'a> NeuralStream<'a> {
         while self.plan.threshold(self.hops) <= self.received {
             let k = self.hops;
             let (j_lo, j_hi) = (self.plan.j_lo(k), self.plan.j_hi(k));
+            self.hear(self.plan.threshold(k))?;
             let rows_end = j_hi * RATE * self.plan.conv_hop / SR + 1;
             let f0 = self.emitted;
             let f1 = f0 + self.plan.hop;
-            out.extend(self.window(j_lo, j_hi, rows_end, f0, f1)?);
+            out.extend(self.window(j_lo, j_hi, rows_end, f0..f1)?);
             self.emitted = f1;
             self.hops += 1;
             self.trim();
@@ -358,15 +423,18 @@ impl<'a> NeuralStream<'a> {
         let mut out = Vec::new();
         if self.emitted < t {
             // One window ending at the clip's end for every frame left (fewer than a hop plus
-            // the look-ahead): it starts where hop `hops` would have started.
+            // the look-ahead): it starts where hop `hops` would have started, and the frames it
+            // computes use the whole clip's statistics, as offline.
             let last = (n - field) / self.plan.conv_hop;
             let j_hi = self.plan.j_hi(self.hops).min(last);
-            let j_lo = self.plan.j_lo(self.hops).min(j_hi);
-            out = self.window(j_lo, j_hi, t, self.emitted, t)?;
+            let j_lo = self.plan.j_lo(self.hops).min(j_hi).max(self.conv_offset);
+            self.hear(n)?;
+            out = self.window(j_lo, j_hi, t, self.emitted..t)?;
             self.emitted = t;
         }
         self.finished = true;
         self.buffer = Vec::new();
+        self.conv = Vec::new();
         Ok(out)
     }
 }
@@ -388,10 +456,10 @@ impl Moments {
         self.m2 += d * (x - self.mean);
     }
 
-    /// Mean and `sqrt(var + 1e-7)`, as [`normalise`] divides by.
-    fn mean_std(&self) -> (f64, f64) {
+    /// Mean and population variance.
+    fn mean_var(&self) -> (f64, f64) {
         let var = if self.n > 0.0 { self.m2 / self.n } else { 0.0 };
-        (self.mean, (var + 1e-7).sqrt())
+        (self.mean, var)
     }
 }
 
@@ -405,20 +473,17 @@ struct Rows {
     end: usize,
 }
 
-/// The network on a window: `x` is the window's normalised samples, from conv frame `j_lo`'s first
-/// sample to conv frame `j_hi`'s last; the frames `emit` of the clip come back.
+/// The network on a window: `conv` holds its conv frames from `j_lo` on (at least to `j_hi`);
+/// the frames `emit` of the clip come back.
 fn run_window(
     model: &EmoFace,
     emotion: &EmotionTrack,
-    x: &[f32],
+    conv: &[f32],
     rows: Rows,
-    emit: std::ops::Range<usize>,
+    emit: Range<usize>,
 ) -> Result<Vec<Frame>, NeuralError> {
     let Rows { j_lo, j_hi, end } = rows;
-    // t = L: align_corners at scale exactly 1, so these are the conv frames themselves.
-    let conv = model.features(x, j_hi - j_lo + 1)?;
-    let channels = conv.dim(1)?;
-    let conv = conv.flatten_all()?.to_vec1::<f32>()?;
+    let channels = conv_channels(model);
     // Frame g reads conv position g * SR / (RATE * conv_hop), in exact integers.
     let den = RATE * model.config().audio.hop();
     let first = (j_lo * den).div_ceil(SR);
@@ -442,8 +507,12 @@ fn run_window(
     let weights: Vec<_> = (first..end)
         .map(|g| emotion.weights_at(g as f64 / f64::from(FPS)))
         .collect();
-    let y = model.decode(&features, first, &weights)?;
-    let y = y.narrow(0, emit.start - first, emit.len())?;
+    let y = model.decode_rows(
+        &features,
+        first,
+        &weights,
+        emit.start - first..emit.end - first,
+    )?;
     let flat = y.flatten_all()?.to_vec1::<f32>()?;
     Ok(flat
         .chunks_exact(CONTROL_COUNT)
@@ -455,6 +524,11 @@ fn run_window(
         .collect())
 }
 
+/// Values per conv frame: the conv stack's last width.
+fn conv_channels(model: &EmoFace) -> usize {
+    model.config().audio.conv_dim.last().copied().unwrap_or(0)
+}
+
 /// The offline network on the whole clip (one pass, the clip's normalisation and GroupNorm
 /// statistics) but on the stream's time grid: what a stream with an unbounded window would give.
 /// A stream's distance from this is its windowing's; this one's distance from the offline engine
@@ -464,20 +538,14 @@ pub fn offline_on_stream_grid(
     samples: &[f32],
     emotion: &EmotionTrack,
 ) -> Result<Vec<Frame>, NeuralError> {
-    let field = model.min_samples();
-    if samples.len() < field {
-        return Err(NeuralError::TooShort {
-            samples: samples.len(),
-            min: field,
-        });
-    }
-    let t = frame_count(samples.len());
+    let conv = model.feature_extractor().forward(&normalise(samples))?;
     let rows = Rows {
         j_lo: 0,
-        j_hi: (samples.len() - field) / model.config().audio.hop(),
-        end: t,
+        j_hi: conv.dim(0)? - 1,
+        end: frame_count(samples.len()),
     };
-    run_window(model, emotion, &normalise(samples), rows, 0..t)
+    let conv = conv.flatten_all()?.to_vec1::<f32>()?;
+    run_window(model, emotion, &conv, rows, 0..rows.end)
 }
 
 pub(crate) fn engine_error(e: NeuralError) -> EngineError {

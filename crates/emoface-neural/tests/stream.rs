@@ -165,20 +165,22 @@ fn frame_count_is_the_offline_one() {
 ///
 /// | context, hop, look-ahead | total max / mean | window max / mean |
 /// |---|---|---|
-/// | 0.5 s, 3, 0 | 2.21 / 0.151 | 1.75 / 0.080 |
-/// | 1 s, 6, 0 | 2.17 / 0.138 | 1.65 / 0.055 |
-/// | 2 s, 12, 0.2 s | 2.17 / 0.125 | 0.82 / 0.031 |
-/// | 4 s, 30, 1 s | 2.18 / 0.113 | 0.16 / 0.010 |
-/// | 20 s, 6, 10 s (one window, the whole clip) | 2.18 / 0.110 | 0.0026 / 0.00024 |
+/// | 0.5 s, 3, 0 | 2.20 / 0.139 | 1.80 / 0.056 |
+/// | 1 s, 6, 0 | 2.20 / 0.134 | 1.66 / 0.041 |
+/// | 2 s, 12, 0.2 s | 2.17 / 0.132 | 1.84 / 0.032 |
+/// | 4 s, 30, 1 s | 2.17 / 0.112 | 0.12 / 0.0095 |
+/// | 20 s, 6, 10 s (one window, the whole clip) | 2.18 / 0.110 | 0 / 0 |
 ///
 /// The grid alone is 2.18 / 0.110: random conv features change completely from one 20 ms conv
 /// frame to the next (as much as their own size), so the offline mapping's lag of up to 0.4 conv
 /// frames changes the output about as much as any change could; a trained model's features are
-/// smooth at that scale. The window part comes mostly from layer 0's GroupNorm statistics (a
-/// silent window is normalised to look like speech) and the transformer's shorter context.
+/// smooth at that scale. The window part comes from the transformer's shorter context and from
+/// the statistics (input normalisation, layer 0's GroupNorm) of the audio heard so far, not the
+/// whole clip's: largest at the speech's onset half a second in (frames 22-33 give the maxima),
+/// where what has been heard is mostly silence.
 ///
-/// What is asserted: the whole-clip window reproduces `grid` but for the normalisation spans (it
-/// ends at the last conv frame, the offline statistics at the last sample); the window part shrinks
+/// What is asserted: the whole-clip window (the last window, with the whole clip's statistics)
+/// reproduces `grid` to rounding; the window part shrinks
 /// as the window and look-ahead grow; the totals stay within the measured figures with a margin for
 /// rounding on other CPUs (1.1x on the max, which the grid sets, 1.25x on the means).
 #[test]
@@ -187,11 +189,11 @@ fn distance_from_the_offline_engine_is_within_the_measured_bound() {
     let clip = sentence();
     // (settings, total max, total mean, window max, window mean): the measured figures.
     let table = [
-        (settings(0.5, 3, 0.0), 2.21, 0.151, 1.75, 0.080),
-        (settings(1.0, 6, 0.0), 2.17, 0.138, 1.65, 0.055),
-        (settings(2.0, 12, 0.2), 2.17, 0.125, 0.82, 0.031),
-        (settings(4.0, 30, 1.0), 2.18, 0.113, 0.16, 0.010),
-        (settings(20.0, 6, 10.0), 2.18, 0.110, 0.0026, 0.00024),
+        (settings(0.5, 3, 0.0), 2.20, 0.139, 1.80, 0.056),
+        (settings(1.0, 6, 0.0), 2.20, 0.134, 1.66, 0.041),
+        (settings(2.0, 12, 0.2), 2.17, 0.132, 1.84, 0.032),
+        (settings(4.0, 30, 1.0), 2.17, 0.112, 0.12, 0.0095),
+        (settings(20.0, 6, 10.0), 2.18, 0.110, 1e-5, 1e-6),
     ];
     let engine = engine(StreamSettings::default());
     let exact = offline(&engine, &clip, &happy);

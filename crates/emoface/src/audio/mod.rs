@@ -181,6 +181,9 @@ pub fn frame_count(samples_16k: usize) -> usize {
     (samples_16k as u64 * u64::from(FPS) / u64::from(SAMPLE_RATE)) as usize
 }
 
+/// The variance floor of [`normalise`] (the wav2vec 2.0 feature extractor's).
+pub const NORMALISE_EPS: f64 = 1e-7;
+
 /// `(x - mean) / sqrt(var + 1e-7)` with the population variance: the wav2vec 2.0 feature
 /// extractor's `do_normalize`. Sums run in f64 so that long clips lose no precision.
 pub fn normalise(samples: &[f32]) -> Vec<f32> {
@@ -195,7 +198,7 @@ pub fn normalise(samples: &[f32]) -> Vec<f32> {
         .map(|&x| (f64::from(x) - mean).powi(2))
         .sum::<f64>()
         / n;
-    let std = (var + 1e-7).sqrt();
+    let std = (var + NORMALISE_EPS).sqrt();
     samples
         .iter()
         .map(|&x| ((f64::from(x) - mean) / std) as f32)
