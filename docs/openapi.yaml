@@ -9,6 +9,11 @@ info:
 
     Live streaming is a WebSocket at `GET /v1/stream` (see its description); OpenAPI 3.0 has no way to
     describe the messages, so they are listed there.
+
+    The engine is the weights-free one (`acoustic`) unless the server was started with `--model M`
+    (`neural`: the EmoFace network; `/version` says which). Limits (all `emoface serve` flags): body
+    size (413), clip length (413 for a clip, an error message for a stream), concurrent jobs and live
+    sessions (503), request timeout (408) and the idle timeout of a live session.
 paths:
   /health:
     get:
@@ -33,7 +38,7 @@ paths:
                 properties:
                   name: { type: string, example: emoface }
                   version: { type: string }
-                  engine: { type: string, example: acoustic }
+                  engine: { type: string, enum: [acoustic, neural], example: acoustic }
                   fps: { type: integer, example: 60 }
                   controls: { type: integer, example: 174 }
   /v1/animate:
@@ -80,20 +85,26 @@ paths:
     get:
       summary: Live animation over WebSocket
       description: |
-        Upgrade to a WebSocket. Query: emotion, transition, seed, smooth, blink, gaze as above, and
-        `encoding` = `s16` (default) or `f32` for the audio.
-        - Server first: `{"type":"ready","fps":60,"sample_rate":16000,"controls":174,"latency_s":0.166}`.
-        - Client binary messages: mono 16 kHz little-endian PCM in the chosen encoding, chunks of any size.
+        Upgrade to a WebSocket. Query: emotion, transition, seed, smooth, blink, gaze as above,
+        `encoding` = `s16` (default) or `f32` for the audio, and `rate`, its sample rate (default 16000;
+        other rates are resampled to 16 kHz as they arrive, adding 24 ms at 48 kHz to the latency).
+        - Server first: `{"type":"ready","fps":60,"sample_rate":16000,"controls":174,"latency_s":0.166}`
+          (`sample_rate` is the rate the session takes; `latency_s` its algorithmic latency: resampling,
+          the engine's look-ahead or hop, and the smoothing window).
+        - Client binary messages: mono little-endian PCM at `rate` in the chosen encoding, chunks of any size.
         - Client text messages: `{"type":"emotion","emotion":"sad:0.5"}` fades to a new emotion from the
           next frame; `{"type":"end"}` flushes the remaining frames.
         - Server text messages: `{"type":"frames","first":N,"frames":[[174 numbers],...]}` as frames become
           final; after `end`, `{"type":"end","frames":T}`; on a problem `{"type":"error","error":"..."}`
           and the close. A session idle for the idle timeout is closed.
-        The frames equal those of POST /v1/animate on the same audio and settings.
+        With the weights-free engine and 16 kHz audio the frames equal those of POST /v1/animate on the
+        same audio and settings; other rates use a shorter resampling filter than whole files do, and
+        the neural engine runs on windows (see the README for both distances).
       parameters:
         - { name: emotion, in: query, schema: { type: string } }
         - { name: transition, in: query, schema: { type: number } }
         - { name: encoding, in: query, schema: { type: string, enum: [s16, f32], default: s16 } }
+        - { name: rate, in: query, schema: { type: integer, minimum: 1000, maximum: 768000, default: 16000 }, description: Sample rate of the audio in Hz }
         - { name: seed, in: query, schema: { type: integer } }
         - { name: smooth, in: query, schema: { type: boolean } }
         - { name: blink, in: query, schema: { type: boolean } }

@@ -119,9 +119,13 @@ pub fn play(anim: &emoface::Animation, addr: SocketAddr, subject: &str) -> Resul
 
 #[derive(Args)]
 pub struct LiveArgs {
-    /// Speech clip to play live (any format emoface reads), or - for raw 16 kHz mono s16le PCM on
-    /// standard input (e.g. `arecord -f S16_LE -r 16000 -c 1 -t raw | emoface live - ...`).
+    /// Speech clip to play live (any format emoface reads), or - for raw mono s16le PCM on
+    /// standard input (e.g. `arecord -f S16_LE -r 48000 -c 1 -t raw | emoface live - --rate 48000 ...`).
     audio: PathBuf,
+    /// Sample rate of the raw PCM on standard input (with -), resampled to 16 kHz as it arrives
+    /// [default: 16000].
+    #[arg(long, value_name = "HZ")]
+    rate: Option<u32>,
     /// Emotion, e.g. happy or happy:0.6.
     #[arg(short, long, default_value = "neutral")]
     emotion: String,
@@ -148,15 +152,22 @@ pub fn live(args: LiveArgs) -> Result<()> {
     }
     let engine = args.engine.engine()?;
     let mut sender = LiveLinkSender::new(args.live_link, &args.subject)?;
-    let mut live = LiveStream::new(engine.as_ref(), emotion, &post)?;
+    let stdin = args.audio.as_os_str() == "-";
+    let rate = match (stdin, args.rate) {
+        (false, Some(_)) => {
+            bail!("--rate is the rate of raw PCM on standard input (-); a file says its own")
+        }
+        (_, rate) => rate.unwrap_or(emoface::audio::SAMPLE_RATE),
+    };
+    let mut live = LiveStream::new(engine.as_ref(), emotion, &post)?.with_input_rate(rate)?;
     eprintln!(
         "streaming to Live Link at {} as \"{}\" (algorithmic latency {:.0} ms)",
         args.live_link,
         args.subject,
         live.latency_s() * 1e3
     );
-    let chunk = (emoface::audio::SAMPLE_RATE as u64 * args.chunk_ms / 1000) as usize;
-    if args.audio.as_os_str() == "-" {
+    let chunk = (u64::from(rate) * args.chunk_ms / 1000).max(1) as usize;
+    if stdin {
         let mut stdin = std::io::stdin().lock();
         let mut bytes = vec![0u8; chunk * 2];
         let mut odd: Option<u8> = None;

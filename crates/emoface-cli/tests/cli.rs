@@ -588,3 +588,68 @@ fn animate_plays_a_clip_to_live_link_in_real_time() {
     // Paced at 60 fps: the last frame cannot leave before (T - 1) / 60 s.
     assert!(start.elapsed().as_secs_f64() >= (expected - 1) as f64 / 60.0);
 }
+
+/// The data chunk of a WAV file: raw PCM as a microphone pipe gives it.
+fn wav_data(path: &Path) -> Vec<u8> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut pos = 12;
+    while pos + 8 <= bytes.len() {
+        let size = u32::from_le_bytes(bytes[pos + 4..pos + 8].try_into().unwrap()) as usize;
+        if &bytes[pos..pos + 4] == b"data" {
+            return bytes[pos + 8..pos + 8 + size].to_vec();
+        }
+        pos += 8 + size + size % 2;
+    }
+    panic!("no data chunk in {}", path.display());
+}
+
+#[test]
+fn live_takes_raw_pcm_at_any_rate_and_the_neural_engine() {
+    use std::io::Write;
+    let receiver = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    receiver
+        .set_read_timeout(Some(std::time::Duration::from_secs(20)))
+        .unwrap();
+    let addr = receiver.local_addr().unwrap().to_string();
+    let audio = fixture("speech/speech_48k.wav");
+    let (n, rate) = wav_samples(&audio);
+    assert_eq!(rate, 48000);
+    let model =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../emoface-neural/tests/fixtures/tiny_a.pth");
+    for engine in [vec![], vec!["--model", model.to_str().unwrap()]] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_emoface"))
+            .args(["live", "-", "--rate", "48000", "--live-link", &addr])
+            .args(&engine)
+            .stdin(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let pcm = wav_data(&audio);
+        let mut stdin = child.stdin.take().unwrap();
+        std::thread::spawn(move || stdin.write_all(&pcm).unwrap());
+        // round(n / 3) samples at 16 kHz.
+        let expected = (2 * n + 3) / 6 * 60 / 16000;
+        let frames = live_link_frames(&receiver, expected);
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "{engine:?}: {}", stderr(&out));
+        assert_eq!(
+            frames,
+            (0..expected as i32).collect::<Vec<_>>(),
+            "{engine:?}"
+        );
+    }
+    // A file says its own rate.
+    let out = Command::new(env!("CARGO_BIN_EXE_emoface"))
+        .args([
+            "live",
+            audio.to_str().unwrap(),
+            "--rate",
+            "48000",
+            "--live-link",
+            &addr,
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--rate"), "{}", stderr(&out));
+}

@@ -1,9 +1,10 @@
-//! The live endpoint: a WebSocket that takes 16 kHz audio chunks and control messages and sends frames
-//! back as soon as they are final.
+//! The live endpoint: a WebSocket that takes audio chunks and control messages and sends frames back
+//! as soon as they are final.
 //!
-//! - Connect to `/v1/stream?emotion=happy&encoding=s16` (also `seed`, `smooth`, `blink`, `gaze`,
-//!   `transition`; `encoding` is `s16` (default) or `f32`, little-endian, mono, 16 kHz).
-//! - The server greets with `{"type": "ready", "fps": 60, "sample_rate": 16000, "latency_s": ...}`.
+//! - Connect to `/v1/stream?emotion=happy&encoding=s16&rate=48000` (also `seed`, `smooth`, `blink`,
+//!   `gaze`, `transition`; `encoding` is `s16` (default) or `f32`, little-endian, mono; `rate` the
+//!   audio's sample rate, 16000 by default, resampled to 16 kHz as it arrives).
+//! - The server greets with `{"type": "ready", "fps": 60, "sample_rate": 48000, "latency_s": ...}`.
 //! - Binary messages are audio; text messages are controls: `{"type": "emotion", "emotion": "sad:0.5"}`
 //!   fades to a new emotion from the next frame, `{"type": "end"}` flushes the last frames.
 //! - The server sends `{"type": "frames", "first": N, "frames": [[174 values], ...]}` and, after `end`,
@@ -30,6 +31,7 @@ pub(crate) struct StreamQuery {
     emotion: Option<String>,
     transition: Option<f64>,
     encoding: Option<String>,
+    rate: Option<u32>,
     seed: Option<u64>,
     smooth: Option<bool>,
     blink: Option<bool>,
@@ -40,6 +42,13 @@ pub(crate) struct StreamQuery {
 enum Encoding {
     S16,
     F32,
+}
+
+/// How a session's binary messages are to be read.
+#[derive(Clone, Copy)]
+struct Audio {
+    encoding: Encoding,
+    rate: u32,
 }
 
 #[derive(Deserialize)]
@@ -65,6 +74,9 @@ pub(crate) async fn upgrade(
             )));
         }
     };
+    let rate = q.rate.unwrap_or(emoface::audio::SAMPLE_RATE);
+    // Checked here so that a bad rate is a 400 before the upgrade, not an error message after it.
+    emoface::audio::StreamResampler::new(rate).map_err(|e| ApiError::bad_request(e.to_string()))?;
     let post = post_settings(q.seed, q.smooth, q.blink, q.gaze);
     let permit = state.sessions_handle().try_acquire_owned().map_err(|_| {
         ApiError::new(
@@ -73,7 +85,7 @@ pub(crate) async fn upgrade(
         )
     })?;
     Ok(ws.on_upgrade(move |socket| async move {
-        session(socket, state, emotion, post, encoding).await;
+        session(socket, state, emotion, post, Audio { encoding, rate }).await;
         drop(permit);
     }))
 }
@@ -95,9 +107,9 @@ async fn session(
     state: Arc<AppState>,
     emotion: emoface::EmotionTrack,
     post: emoface::post::PostSettings,
-    encoding: Encoding,
+    audio: Audio,
 ) {
-    let result = run_session(&mut socket, &state, emotion, &post, encoding).await;
+    let result = run_session(&mut socket, &state, emotion, &post, audio).await;
     if let Err(message) = result {
         let _ = send_json(&mut socket, json!({ "type": "error", "error": message })).await;
     }
@@ -144,21 +156,22 @@ async fn run_session(
     state: &AppState,
     emotion: emoface::EmotionTrack,
     post: &emoface::post::PostSettings,
-    encoding: Encoding,
+    audio: Audio,
 ) -> Result<(), String> {
-    let mut live =
-        LiveStream::new(state.engine.as_ref(), emotion, post).map_err(|e| e.to_string())?;
+    let mut live = LiveStream::new(state.engine.as_ref(), emotion, post)
+        .and_then(|live| live.with_input_rate(audio.rate))
+        .map_err(|e| e.to_string())?;
     let ready = json!({
         "type": "ready",
         "fps": emoface::FPS,
-        "sample_rate": emoface::audio::SAMPLE_RATE,
+        "sample_rate": audio.rate,
         "controls": emoface::CONTROL_COUNT,
         "latency_s": live.latency_s(),
     });
     if !send_json(socket, ready).await {
         return Ok(());
     }
-    let max_samples = (state.limits.max_clip_s * f64::from(emoface::audio::SAMPLE_RATE)) as usize;
+    let max_samples = (state.limits.max_clip_s * f64::from(audio.rate)) as usize;
     let (mut pending, mut received, mut sent) = (Vec::new(), 0usize, 0usize);
     loop {
         let message = match tokio::time::timeout(state.limits.idle_timeout, socket.recv()).await {
@@ -173,7 +186,7 @@ async fn run_session(
         };
         let frames = match message {
             Message::Binary(bytes) => {
-                let samples = decode(encoding, &mut pending, &bytes)?;
+                let samples = decode(audio.encoding, &mut pending, &bytes)?;
                 received += samples.len();
                 if received > max_samples {
                     return Err(format!(

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use emoface::engine::{AcousticEngine, Engine};
 use emoface::post::{self, PostSettings};
+use emoface::stream::LiveStream;
 use emoface::{Emotion, EmotionTrack, Rig};
 use emoface_server::client::{Reply, request};
 use emoface_server::{Limits, default_engine, router};
@@ -23,10 +24,55 @@ fn speech_bytes() -> Vec<u8> {
 
 /// Start the service on an ephemeral loopback port; it lives until the test's runtime ends.
 async fn start(limits: Limits) -> SocketAddr {
+    start_with(default_engine(), limits).await
+}
+
+async fn start_with(engine: Box<dyn Engine + Send + Sync>, limits: Limits) -> SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    tokio::spawn(async move { axum::serve(listener, router(default_engine(), limits)).await });
+    tokio::spawn(async move { axum::serve(listener, router(engine, limits)).await });
     addr
+}
+
+/// The neural engine on the tiny random-weight fixture model (emoface-neural's tests).
+fn neural_engine() -> emoface_neural::NeuralEngine {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../emoface-neural/tests/fixtures/tiny_a.pth");
+    let model = emoface_neural::EmoFace::load(&path).unwrap();
+    emoface_neural::NeuralEngine::new(model, emoface_neural::LongAudio::Exact).unwrap()
+}
+
+/// The library's live stream on `engine`, fed in chunks of `chunk` at `rate` Hz: what a session
+/// must send back.
+fn live_frames(
+    engine: &dyn Engine,
+    samples: &[f32],
+    rate: u32,
+    emotion: &EmotionTrack,
+    settings: &PostSettings,
+) -> Vec<Vec<f32>> {
+    let mut live = LiveStream::new(engine, emotion.clone(), settings)
+        .unwrap()
+        .with_input_rate(rate)
+        .unwrap();
+    let mut frames = live.push(samples).unwrap();
+    frames.extend(live.finish().unwrap());
+    frames.iter().map(|f| f.to_vec()).collect()
+}
+
+/// JSON frames (`[[174 values], ...]`) as rows.
+fn rows(v: &serde_json::Value) -> Vec<Vec<f32>> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            f.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect()
+        })
+        .collect()
 }
 
 async fn call(addr: SocketAddr, method: &'static str, path: &str, body: Vec<u8>) -> Reply {
@@ -84,18 +130,7 @@ async fn a_clip_comes_back_as_the_offline_pipeline_animates_it() {
     .await;
     assert_eq!(r.status, 200, "{}", r.text());
     let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap();
-    let frames: Vec<Vec<f32>> = v["frames"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| {
-            f.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap() as f32)
-                .collect()
-        })
-        .collect();
+    let frames = rows(&v["frames"]);
     let speech = emoface::audio::decode(speech_bytes(), None).unwrap();
     let emotion = EmotionTrack::constant("happy:0.7".parse().unwrap());
     let want = offline(
@@ -218,15 +253,7 @@ async fn stream_all(
         match m["type"].as_str() {
             Some("frames") => {
                 assert_eq!(m["first"].as_u64().unwrap() as usize, frames.len());
-                for f in m["frames"].as_array().unwrap() {
-                    frames.push(
-                        f.as_array()
-                            .unwrap()
-                            .iter()
-                            .map(|x| x.as_f64().unwrap() as f32)
-                            .collect(),
-                    );
-                }
+                frames.extend(rows(&m["frames"]));
             }
             Some("end") => {
                 assert_eq!(m["frames"].as_u64().unwrap() as usize, frames.len());
@@ -313,5 +340,94 @@ async fn live_sessions_are_limited_and_bad_messages_are_errors() {
     let bad = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?encoding=mp3")).await;
     assert!(
         matches!(bad, Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status() == 400)
+    );
+}
+
+/// The committed sentence at 48 kHz, as stored.
+fn samples_48k() -> Vec<f32> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../emoface/tests/fixtures/speech/speech_48k.wav");
+    let mut reader = hound::WavReader::open(path).unwrap();
+    let scale = 2f32.powi(i32::from(reader.spec().bits_per_sample) - 1);
+    reader
+        .samples::<i32>()
+        .map(|s| s.unwrap() as f32 / scale)
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_48k_live_stream_is_resampled_as_it_arrives() {
+    let addr = start(Limits::default()).await;
+    let samples = samples_48k();
+    let mut socket = connect(addr, "emotion=happy&encoding=f32&seed=3&rate=48000").await;
+    let frames = stream_all(&mut socket, &samples, 480, |_| None).await;
+    let settings = PostSettings {
+        seed: 3,
+        ..PostSettings::default()
+    };
+    let want = live_frames(
+        &AcousticEngine::default(),
+        &samples,
+        48000,
+        &Emotion::Happy.into(),
+        &settings,
+    );
+    assert_eq!(frames.len(), emoface::audio::frame_count(samples.len() / 3));
+    assert!(
+        frames == want,
+        "48 kHz session differs from the library's stream"
+    );
+    let mut socket = connect(addr, "rate=44100").await;
+    let ready = next_json(&mut socket).await;
+    assert_eq!(ready["sample_rate"], 44100, "{ready}");
+    for bad in ["rate=5", "rate=2000000", "rate=fast"] {
+        let r = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?{bad}")).await;
+        assert!(
+            matches!(r, Err(tokio_tungstenite::tungstenite::Error::Http(ref r)) if r.status() == 400),
+            "{bad}: {r:?}"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_service_runs_the_neural_engine() {
+    let addr = start_with(Box::new(neural_engine()), Limits::default()).await;
+    let r = call(addr, "GET", "/version", vec![]).await;
+    let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap();
+    assert_eq!(v["engine"], "neural");
+    // A whole clip: the offline neural pipeline.
+    let r = call(
+        addr,
+        "POST",
+        "/v1/animate?emotion=sad&seed=4&format=json",
+        speech_bytes(),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    let got = rows(&serde_json::from_slice::<serde_json::Value>(&r.body).unwrap()["frames"]);
+    let speech = emoface::audio::decode(speech_bytes(), None).unwrap();
+    let settings = PostSettings {
+        seed: 4,
+        ..PostSettings::default()
+    };
+    let engine = neural_engine();
+    let mut anim = engine.animate(&speech, &Emotion::Sad.into()).unwrap();
+    post::apply(&mut anim, &settings).unwrap();
+    let want: Vec<Vec<f32>> = anim.frames().iter().map(|f| f.to_vec()).collect();
+    assert_eq!(got, want);
+    // A live session: the neural stream's frames, every one, in order.
+    let mut socket = connect(addr, "emotion=sad&encoding=f32&seed=4").await;
+    let frames = stream_all(&mut socket, speech.samples(), 160, |_| None).await;
+    let want = live_frames(
+        &engine,
+        speech.samples(),
+        16000,
+        &Emotion::Sad.into(),
+        &settings,
+    );
+    assert_eq!(frames.len(), speech.frame_count());
+    assert!(
+        frames == want,
+        "neural session differs from the library's stream"
     );
 }

@@ -2,13 +2,16 @@
 //! output and any program that feeds audio as it arrives.
 
 use crate::animation::{FPS, Frame};
+use crate::audio::{SAMPLE_RATE, StreamResampler};
 use crate::emotion::{EmotionError, EmotionKey, EmotionLevel, EmotionTrack};
 use crate::engine::{Engine, EngineStream};
 use crate::error::Result;
 use crate::post::{PostSettings, PostStream};
 
-/// 16 kHz samples in, finished frames (smoothed, with blinks and gaze) out.
+/// Samples in (16 kHz, or any rate with [`LiveStream::with_input_rate`]), finished frames
+/// (smoothed, with blinks and gaze) out.
 pub struct LiveStream<'a> {
+    resampler: StreamResampler,
     engine: Box<dyn EngineStream + 'a>,
     post: PostStream,
 }
@@ -17,20 +20,36 @@ impl<'a> LiveStream<'a> {
     /// Start a stream on `engine` with an emotion track and post-processing settings.
     pub fn new(engine: &'a dyn Engine, emotion: EmotionTrack, post: &PostSettings) -> Result<Self> {
         Ok(Self {
+            resampler: StreamResampler::new(SAMPLE_RATE)?,
             engine: engine.stream(emotion)?,
             post: PostStream::new(post, FPS)?,
         })
     }
 
-    /// Add samples (16 kHz mono); returns the frames that became final.
+    /// The same stream taking mono samples at `rate` Hz, resampled to 16 kHz as they arrive
+    /// ([`StreamResampler`] with the live block; 16 kHz passes through unchanged).
+    pub fn with_input_rate(mut self, rate: u32) -> Result<Self> {
+        self.resampler = StreamResampler::new(rate)?;
+        Ok(self)
+    }
+
+    /// The sample rate [`LiveStream::push`] takes.
+    pub fn input_rate(&self) -> u32 {
+        self.resampler.rate()
+    }
+
+    /// Add mono samples at the input rate; returns the frames that became final.
     pub fn push(&mut self, samples: &[f32]) -> Result<Vec<Frame>> {
-        let raw = self.engine.push(samples)?;
+        let samples = self.resampler.push(samples)?;
+        let raw = self.engine.push(&samples)?;
         Ok(self.post.push(&raw))
     }
 
     /// The audio has ended: the remaining frames.
     pub fn finish(&mut self) -> Result<Vec<Frame>> {
-        let raw = self.engine.finish()?;
+        let tail = self.resampler.finish()?;
+        let mut raw = self.engine.push(&tail)?;
+        raw.extend(self.engine.finish()?);
         let mut out = self.post.push(&raw);
         out.extend(self.post.finish());
         Ok(out)
@@ -48,8 +67,11 @@ impl<'a> LiveStream<'a> {
         Ok(())
     }
 
-    /// Algorithmic latency in seconds: the engine's look-ahead plus the frames smoothing holds back.
+    /// Algorithmic latency in seconds: the resampler's, the engine's look-ahead and the frames
+    /// smoothing holds back.
     pub fn latency_s(&self) -> f64 {
-        self.engine.lookahead_s() + self.post.delay_frames() as f64 / f64::from(FPS)
+        self.resampler.latency_s()
+            + self.engine.lookahead_s()
+            + self.post.delay_frames() as f64 / f64::from(FPS)
     }
 }

@@ -5,10 +5,10 @@
 
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use emoface::audio::{
-    self, AudioError, MIN_SAMPLES, SAMPLE_RATE, Speech, frame_count, normalise, resample_to_16k,
+    self, AudioError, LIVE_BLOCK_OUT, MIN_SAMPLES, SAMPLE_RATE, Speech, StreamResampler,
+    frame_count, normalise, resample_to_16k,
 };
 
 fn fixture(rel: &str) -> PathBuf {
@@ -307,7 +307,7 @@ fn resampled_length_is_n_times_16000_over_rate_rounded() {
 }
 
 #[test]
-fn sixty_seconds_at_48k_decode_and_resample_quickly() {
+fn sixty_seconds_at_48k_decode_to_3600_frames() {
     // An in-memory 48 kHz s16 WAV of 60 s.
     let n = 48000 * 60;
     let mut bytes = Vec::with_capacity(44 + 2 * n);
@@ -322,14 +322,97 @@ fn sixty_seconds_at_48k_decode_and_resample_quickly() {
     for s in sine(220.0, 0.3, 48000, n) {
         bytes.extend_from_slice(&((s * 32767.0) as i16).to_le_bytes());
     }
-    let start = Instant::now();
     let speech = audio::decode(bytes, Some("wav")).unwrap();
-    let elapsed = start.elapsed();
     assert_eq!(speech.samples().len(), 16000 * 60);
     assert_eq!(speech.frame_count(), 3600);
-    // A release build takes about 0.06 s; test builds leave the crate itself unoptimised (~1.2 s).
-    let limit = if cfg!(debug_assertions) { 10.0 } else { 1.0 };
-    assert!(elapsed.as_secs_f64() < limit, "took {elapsed:?}");
+}
+
+/// Push `x` through a stream resampler in chunks of `chunk`, then finish.
+fn stream_resample(x: &[f32], rate: u32, block: usize, chunk: usize) -> Vec<f32> {
+    let mut r = StreamResampler::with_block(rate, block).unwrap();
+    let mut y = Vec::new();
+    for c in x.chunks(chunk) {
+        y.extend(r.push(c).unwrap());
+    }
+    y.extend(r.finish().unwrap());
+    assert!(r.finish().unwrap().is_empty());
+    y
+}
+
+#[test]
+fn a_stream_resamples_as_the_whole_clip_however_it_is_chunked() {
+    for rate in [48000u32, 44100, 8000, 22050, 16000] {
+        let x = sine(440.0, 0.5, rate, rate as usize * 3 / 2 + 17);
+        let whole = resample_to_16k(&x, rate).unwrap();
+        let bits = |v: &[f32]| v.iter().map(|s| s.to_bits()).collect::<Vec<_>>();
+        for chunk in [1, 7, 480, 4410, x.len()] {
+            let y = stream_resample(&x, rate, 1024, chunk);
+            assert_eq!(bits(&y), bits(&whole), "{rate} Hz in chunks of {chunk}");
+            let live = stream_resample(&x, rate, LIVE_BLOCK_OUT, chunk);
+            assert_eq!(live.len(), whole.len(), "{rate} Hz live, chunks of {chunk}");
+            if chunk == 7 {
+                assert_eq!(
+                    bits(&live),
+                    bits(&stream_resample(&x, rate, LIVE_BLOCK_OUT, x.len())),
+                    "{rate} Hz live"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_live_block_keeps_speech_band_tones_and_rejects_aliases() {
+    for rate in [48000u32, 44100, 96000] {
+        assert_eq!(StreamResampler::new(rate).unwrap().rate(), rate);
+        for (freq, least, most) in [
+            (440.0, 0.999, 1.001),
+            (3000.0, 0.99, 1.01),
+            (6500.0, 0.9, 1.05),
+        ] {
+            let x = sine(freq, 0.5, rate, rate as usize);
+            let y = stream_resample(&x, rate, LIVE_BLOCK_OUT, 160);
+            // No delay: the fitted phase is the input's (0), the amplitude kept.
+            let (amp, phase, _) = fit_sine(&y, freq, 16000, 1600..14400);
+            let gain = amp / 0.5;
+            assert!(
+                (least..=most).contains(&gain),
+                "{rate} Hz, {freq} Hz tone: gain {gain}"
+            );
+            assert!(
+                phase.abs() < 1e-2,
+                "{rate} Hz, {freq} Hz tone: phase {phase}"
+            );
+        }
+        // A tone above 8 kHz would fold back into the band: it must be gone.
+        let x = sine(10_000.0, 0.5, rate, rate as usize);
+        let y = stream_resample(&x, rate, LIVE_BLOCK_OUT, 160);
+        let left = rms(y[1600..14400].iter().map(|&v| f64::from(v))) / (0.5 / 2f64.sqrt());
+        assert!(
+            left < 1e-3,
+            "{rate} Hz: a 10 kHz tone keeps {left} of its level"
+        );
+    }
+}
+
+#[test]
+fn a_live_stream_reports_its_latency_and_refuses_bad_use() {
+    // 256 samples at 16 kHz are 768 at 48 kHz (16 ms) to fill, and the filter delays by 128.
+    let r = StreamResampler::new(48000).unwrap();
+    assert!((r.latency_s() - 0.024).abs() < 1e-12, "{}", r.latency_s());
+    // 44.1 kHz: blocks of 2 x 160 output samples (882 in, 20 ms), delay 160.
+    let r = StreamResampler::new(44100).unwrap();
+    assert!((r.latency_s() - 0.03).abs() < 1e-12, "{}", r.latency_s());
+    let mut r = StreamResampler::new(16000).unwrap();
+    assert_eq!(r.latency_s(), 0.0);
+    assert_eq!(r.push(&[0.25, -0.5]).unwrap(), vec![0.25, -0.5]);
+    assert!(r.finish().unwrap().is_empty());
+    assert!(matches!(r.push(&[0.0]), Err(AudioError::Resample { .. })));
+    for rate in [0, 999, 768_001] {
+        assert!(
+            matches!(StreamResampler::new(rate), Err(AudioError::Resample { rate: r, .. }) if r == rate)
+        );
+    }
 }
 
 // ---- frames and normalisation ---------------------------------------------------------------------

@@ -199,3 +199,71 @@ fn live_stream_changes_emotion_smoothly_from_the_next_frame() {
     let latency = live.latency_s();
     assert!((latency - (9.0 / 60.0 + 0.016)).abs() < 1e-9, "{latency}");
 }
+
+/// The committed sentence at 48 kHz, as stored (not resampled).
+fn speech_48k() -> Vec<f32> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/speech/speech_48k.wav");
+    let mut reader = hound::WavReader::open(path).unwrap();
+    let spec = reader.spec();
+    assert_eq!((spec.sample_rate, spec.channels), (48000, 1));
+    let scale = 2f32.powi(i32::from(spec.bits_per_sample) - 1);
+    reader
+        .samples::<i32>()
+        .map(|s| s.unwrap() as f32 / scale)
+        .collect()
+}
+
+#[test]
+fn live_stream_at_48k_equals_offline_on_the_same_resampling() {
+    let raw = speech_48k();
+    let engine = AcousticEngine::default();
+    let emotion = EmotionTrack::parse_timeline("0:neutral,1:happy:0.7").unwrap();
+    let settings = PostSettings::default();
+    // Offline on the live filter's 16 kHz samples, and on the whole-clip filter's.
+    let mut resampler = audio::StreamResampler::new(48000).unwrap();
+    let mut live_16k = resampler.push(&raw).unwrap();
+    live_16k.extend(resampler.finish().unwrap());
+    let offline = |samples: Vec<f32>| {
+        let speech = Speech::from_samples_16k(samples).unwrap();
+        let mut anim = engine.animate(&speech, &emotion).unwrap();
+        post::apply(&mut anim, &settings).unwrap();
+        anim
+    };
+    let same_filter = offline(live_16k);
+    let whole_clip_filter = offline(audio::resample_to_16k(&raw, 48000).unwrap());
+    for seed in 0..2 {
+        let mut live = LiveStream::new(&engine, emotion.clone(), &settings)
+            .unwrap()
+            .with_input_rate(48000)
+            .unwrap();
+        assert_eq!(live.input_rate(), 48000);
+        let mut frames = Vec::new();
+        let mut at = 0;
+        for size in chunks(raw.len(), seed, &[1, 480, 441, 4800, 48_000]) {
+            frames.extend(live.push(&raw[at..at + size]).unwrap());
+            at += size;
+        }
+        frames.extend(live.finish().unwrap());
+        assert!(frames == same_filter.frames(), "seed {seed}");
+        // The resampler's 24 ms on top of the 16 kHz stream's latency.
+        let at_16k = LiveStream::new(&engine, emotion.clone(), &settings).unwrap();
+        assert!((live.latency_s() - at_16k.latency_s() - 0.024).abs() < 1e-9);
+    }
+    // The live filter's shorter block (its cutoff 4 % lower) moves the animation little: measured
+    // max 0.069 (lip closure around one plosive, 5 % of its value), mean 0.0002.
+    let worst = same_filter
+        .frames()
+        .iter()
+        .zip(whole_clip_filter.frames())
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()))
+        .fold(0f32, f32::max);
+    let mean = same_filter
+        .frames()
+        .iter()
+        .zip(whole_clip_filter.frames())
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| f64::from((x - y).abs())))
+        .sum::<f64>()
+        / (same_filter.len() * emoface::CONTROL_COUNT) as f64;
+    eprintln!("live filter vs whole-clip filter: max {worst} mean {mean}");
+    assert!(worst < 0.1 && mean < 1e-3, "max {worst}, mean {mean}");
+}

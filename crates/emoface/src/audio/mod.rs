@@ -33,7 +33,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 pub use decode::{decode, load};
-pub use resample::resample_to_16k;
+pub use resample::{LIVE_BLOCK_OUT, StreamResampler, resample_to_16k};
 
 use crate::animation::FPS;
 
