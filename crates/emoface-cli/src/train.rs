@@ -4,14 +4,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use emoface_neural::{EmoFaceConfig, Form};
+use emoface_neural::{EmoFaceConfig, Form, Regularisation};
 use emoface_train::train::{self, BEST, Event, LAST, LOSS_PNG, METRICS, Resume, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::model::FormArg;
 
 /// Flags that fix a run; `--resume` takes them from the run's state instead.
-const RUN_FLAGS: [&str; 13] = [
+const RUN_FLAGS: [&str; 24] = [
     "out",
     "config",
     "tiny",
@@ -25,6 +25,17 @@ const RUN_FLAGS: [&str; 13] = [
     "val_every",
     "val_fraction",
     "save_every_steps",
+    "no_regularisation",
+    "feat_proj_dropout",
+    "attention_dropout",
+    "hidden_dropout",
+    "activation_dropout",
+    "layerdrop",
+    "mask_time_prob",
+    "mask_time_length",
+    "mask_time_min_masks",
+    "pos_encoder_dropout",
+    "audio2rig_dropout",
 ];
 
 #[derive(Args)]
@@ -87,6 +98,41 @@ pub struct TrainArgs {
     /// Also save the training state every N optimizer steps (default: after every epoch only).
     #[arg(long, value_name = "N")]
     save_every_steps: Option<usize>,
+    /// Train without dropout, LayerDrop or SpecAugment (every probability 0; the flags below may
+    /// then turn single ones on).
+    #[arg(long)]
+    no_regularisation: bool,
+    /// wav2vec 2.0 dropout after the feature projection [default: 0.1, as wav2vec2-base-960h].
+    #[arg(long, value_name = "P")]
+    feat_proj_dropout: Option<f64>,
+    /// wav2vec 2.0 dropout on the attention probabilities [default: 0.1].
+    #[arg(long, value_name = "P")]
+    attention_dropout: Option<f64>,
+    /// wav2vec 2.0 dropout after the encoder's layer norm, each attention and each FFN
+    /// [default: 0.1].
+    #[arg(long, value_name = "P")]
+    hidden_dropout: Option<f64>,
+    /// wav2vec 2.0 dropout inside each FFN, after the GELU [default: 0.1].
+    #[arg(long, value_name = "P")]
+    activation_dropout: Option<f64>,
+    /// wav2vec 2.0 LayerDrop: probability of skipping each encoder layer [default: 0.1].
+    #[arg(long, value_name = "P")]
+    layerdrop: Option<f64>,
+    /// SpecAugment time masking: share of frames that start a span [default: 0.05].
+    #[arg(long, value_name = "P")]
+    mask_time_prob: Option<f64>,
+    /// SpecAugment: frames per masked span [default: 10].
+    #[arg(long, value_name = "N")]
+    mask_time_length: Option<usize>,
+    /// SpecAugment: fewest spans per clip [default: 2].
+    #[arg(long, value_name = "N")]
+    mask_time_min_masks: Option<usize>,
+    /// Dropout after the positional encoding [default: 0.1].
+    #[arg(long, value_name = "P")]
+    pos_encoder_dropout: Option<f64>,
+    /// Audio2Rig's dropout (attention, after it, in and after the FFN) [default: 0.1].
+    #[arg(long, value_name = "P")]
+    audio2rig_dropout: Option<f64>,
     /// Stop after N optimizer steps in all, with the state saved (for tests and time-sliced jobs).
     #[arg(long, value_name = "N", hide = true)]
     stop_after_steps: Option<u64>,
@@ -186,6 +232,25 @@ fn options(args: &TrainArgs, data: &Path) -> Result<TrainOptions> {
         seed,
         val_every,
         save_every_steps
+    );
+    if args.no_regularisation {
+        o.regularisation = Regularisation::none();
+    }
+    let r = &mut o.regularisation;
+    macro_rules! set_regularisation {
+        ($($field:ident),*) => { $( if let Some(v) = args.$field { r.$field = v; } )* };
+    }
+    set_regularisation!(
+        feat_proj_dropout,
+        attention_dropout,
+        hidden_dropout,
+        activation_dropout,
+        layerdrop,
+        mask_time_prob,
+        mask_time_length,
+        mask_time_min_masks,
+        pos_encoder_dropout,
+        audio2rig_dropout
     );
     Ok(o)
 }

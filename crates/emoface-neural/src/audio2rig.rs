@@ -13,14 +13,21 @@ use candle_core::Tensor;
 use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::config::{EmoFaceConfig, Form};
-use crate::nn::{Activation, LayerNorm, Linear, Precision, attention};
+use crate::nn::{Activation, LayerNorm, Linear, Precision, attention, attention_train};
+use crate::regularisation::{TrainPass, dropout};
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
 /// The self-attention block up to its output projection.
 enum SelfAttention {
-    /// Reference form: `out_proj(v_proj(x))` as one layer.
-    Value(Linear),
+    /// Reference form: `out_proj(v_proj(x))` as one layer. Training keeps the two apart as
+    /// well (`split`, in builds whose weights track gradients): the attention dropout sits
+    /// between them.
+    Value {
+        folded: Linear,
+        split: Option<(Linear, Linear)>,
+        heads: usize,
+    },
     /// Intended form: `q` (scaled), `k`, `v` as one layer, then `out_proj`.
     Full {
         qkv: Linear,
@@ -52,7 +59,14 @@ impl Layer {
         };
         let out = Linear::load(&a.pp("out_proj"), d, d)?;
         let attention = match c.form {
-            Form::Reference => SelfAttention::Value(part(2)?.then(&out)?.pack(p)?),
+            Form::Reference => SelfAttention::Value {
+                folded: part(2)?.then(&out)?.pack(p)?,
+                split: w
+                    .track_op()
+                    .then(|| Ok::<_, NeuralError>((part(2)?, out.clone())))
+                    .transpose()?,
+                heads: c.heads,
+            },
             Form::Intended => SelfAttention::Full {
                 qkv: Linear::concat(&[
                     part(0)?.scaled(((d / c.heads) as f64).powf(-0.5))?,
@@ -74,20 +88,49 @@ impl Layer {
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// With `train`, the dropout sites of torch's `TransformerEncoderLayer`, all at
+    /// `audio2rig_dropout`.
+    fn forward(&self, x: &Tensor, mut train: Option<&mut TrainPass>) -> Result<Tensor> {
+        let p = train
+            .as_ref()
+            .map_or(0.0, |t| t.settings().audio2rig_dropout);
         let a = match &self.attention {
-            SelfAttention::Value(vo) => vo.forward(x)?,
+            SelfAttention::Value { folded, .. } if p == 0.0 => folded.forward(x)?,
+            SelfAttention::Value { split, heads, .. } => {
+                let (Some(t), Some((v_proj, out_proj))) = (train.as_deref_mut(), split) else {
+                    return Err(NeuralError::Config(
+                        "attention dropout in the reference form needs weights that track \
+                         gradients (a training build)"
+                            .into(),
+                    ));
+                };
+                // The softmax over one key is 1: its dropout keeps (scaled) or drops each
+                // frame's head of the value path.
+                let v = v_proj.forward(x)?;
+                let (rows, d) = v.dims2()?;
+                let keep = t.keep_mask(&[rows, *heads, 1], p)?;
+                let v = v.reshape((rows, *heads, d / heads))?.broadcast_mul(&keep)?;
+                out_proj.forward(&v.reshape((rows, d))?)?
+            }
             SelfAttention::Full {
                 qkv,
                 out,
                 heads,
                 precision,
-            } => out.forward(&attention(&qkv.forward(x)?, *heads, *precision)?)?,
+            } => {
+                let qkv = qkv.forward(x)?;
+                let a = match train.as_deref_mut() {
+                    Some(t) => attention_train(&qkv, *heads, *precision, t, p)?,
+                    None => attention(&qkv, *heads, *precision)?,
+                };
+                out.forward(&a)?
+            }
         };
+        let a = dropout(train.as_deref_mut(), a, |r| r.audio2rig_dropout)?;
         let x = self.norm1.forward_residual(&a, x)?;
-        let f = self
-            .linear2
-            .forward(&self.linear1.forward_act(&x, Activation::Relu)?)?;
+        let h = self.linear1.forward_act(&x, Activation::Relu)?;
+        let h = dropout(train.as_deref_mut(), h, |r| r.audio2rig_dropout)?;
+        let f = dropout(train, self.linear2.forward(&h)?, |r| r.audio2rig_dropout)?;
         self.norm2.forward_residual(&f, &x)
     }
 }
@@ -108,9 +151,14 @@ impl Audio2Rig {
     /// `(T, d)` in and out. Reference-form frames are independent, so any split of the rows gives
     /// the same result.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, None)
+    }
+
+    /// [`Audio2Rig::forward`], in training when `train` is given.
+    pub fn forward_with(&self, x: &Tensor, mut train: Option<&mut TrainPass>) -> Result<Tensor> {
         let mut x = x.clone();
         for layer in &self.layers {
-            x = layer.forward(&x)?;
+            x = layer.forward(&x, train.as_deref_mut())?;
         }
         Ok(x)
     }

@@ -10,9 +10,10 @@ use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::config::Wav2Vec2Config;
 use crate::nn::{
-    Activation, Conv, GroupedConv, LayerNorm, Linear, Precision, attention, channel_norm_gelu,
-    column_moments,
+    Activation, Conv, GroupedConv, LayerNorm, Linear, Precision, attention, attention_train,
+    channel_norm_gelu, column_moments,
 };
+use crate::regularisation::{TrainPass, dropout};
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
@@ -214,12 +215,23 @@ impl EncoderLayer {
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let a = attention(&self.qkv.forward(x)?, self.heads, self.precision)?;
-        let x = self.norm.forward_residual(&self.out.forward(&a)?, x)?;
-        let f = self
-            .ff_out
-            .forward(&self.ff_in.forward_act(&x, Activation::Gelu)?)?;
+    /// With `train`, the dropout sites of transformers' `Wav2Vec2EncoderLayer`.
+    fn forward(&self, x: &Tensor, mut train: Option<&mut TrainPass>) -> Result<Tensor> {
+        let qkv = self.qkv.forward(x)?;
+        let a = match train.as_deref_mut() {
+            Some(t) => {
+                let p = t.settings().attention_dropout;
+                attention_train(&qkv, self.heads, self.precision, t, p)?
+            }
+            None => attention(&qkv, self.heads, self.precision)?,
+        };
+        let a = dropout(train.as_deref_mut(), self.out.forward(&a)?, |r| {
+            r.hidden_dropout
+        })?;
+        let x = self.norm.forward_residual(&a, x)?;
+        let h = self.ff_in.forward_act(&x, Activation::Gelu)?;
+        let h = dropout(train.as_deref_mut(), h, |r| r.activation_dropout)?;
+        let f = dropout(train, self.ff_out.forward(&h)?, |r| r.hidden_dropout)?;
         self.final_norm.forward_residual(&f, &x)
     }
 }
@@ -232,6 +244,8 @@ pub struct Wav2Vec2 {
     pos_conv: GroupedConv,
     norm: LayerNorm,
     layers: Vec<EncoderLayer>,
+    /// SpecAugment's vector for masked frames (training only; some checkpoints lack it).
+    masked_spec_embed: Option<Tensor>,
 }
 
 impl Wav2Vec2 {
@@ -255,17 +269,37 @@ impl Wav2Vec2 {
             layers: (0..c.num_hidden_layers)
                 .map(|i| EncoderLayer::load(&s.pp("encoder.layers").pp(i), c, p))
                 .collect::<Result<_>>()?,
+            masked_spec_embed: s.get_optional("masked_spec_embed", &[h])?,
         })
     }
 
     /// `(T, C)` conv features (already at 60 fps) in, `(T, hidden)` last hidden state out.
     pub fn encode(&self, features: &Tensor) -> Result<Tensor> {
+        self.encode_with(features, None)
+    }
+
+    /// [`Wav2Vec2::encode`] in training: dropout, SpecAugment and LayerDrop drawn by `train`.
+    pub fn encode_train(&self, features: &Tensor, train: &mut TrainPass) -> Result<Tensor> {
+        self.encode_with(features, Some(train))
+    }
+
+    fn encode_with(&self, features: &Tensor, mut train: Option<&mut TrainPass>) -> Result<Tensor> {
         let x = self.proj.forward(&self.proj_norm.forward(features)?)?;
-        let mut x = self
+        let mut x = dropout(train.as_deref_mut(), x, |r| r.feat_proj_dropout)?;
+        if let Some(t) = train.as_deref_mut() {
+            x = t.spec_augment(&x, self.masked_spec_embed.as_ref())?;
+        }
+        let x = self
             .norm
             .forward_residual(&self.pos_conv.forward(&x)?, &x)?;
-        for layer in &self.layers {
-            x = layer.forward(&x)?;
+        let mut x = dropout(train.as_deref_mut(), x, |r| r.hidden_dropout)?;
+        for (i, layer) in self.layers.iter().enumerate() {
+            if let Some(t) = train.as_deref_mut()
+                && t.skips_layer(i)
+            {
+                continue;
+            }
+            x = layer.forward(&x, train.as_deref_mut())?;
         }
         Ok(x)
     }

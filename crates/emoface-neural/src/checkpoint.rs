@@ -185,6 +185,15 @@ impl Scope<'_> {
         self.w.get(&self.join(name), shape)
     }
 
+    /// A tensor that may be absent; present, it must have `shape`.
+    pub fn get_optional(&self, name: &str, shape: &[usize]) -> Result<Option<Tensor>, NeuralError> {
+        let name = self.join(name);
+        if self.w.shape(&name).is_none() {
+            return Ok(None);
+        }
+        self.w.get(&name, shape).map(Some)
+    }
+
     fn join(&self, name: impl std::fmt::Display) -> String {
         if self.prefix.is_empty() {
             name.to_string()

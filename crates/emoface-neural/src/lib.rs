@@ -3,7 +3,8 @@
 //! One module per component, named as the checkpoint's key tree:
 //! [`audio_encoder`] (`audio_encoder.*`, wav2vec 2.0), [`emotion_encoder`] (`embed`, `emotion.*`),
 //! [`audio2rig`] (`encoder.*`, both forms), [`model`] (the forward that joins them with `in_fn`,
-//! `pos_encoder` and `out_fn`), [`checkpoint`] (reading and writing), [`config`] (sizes and form),
+//! `pos_encoder` and `out_fn`), [`regularisation`] (dropout, LayerDrop and SpecAugment in
+//! training), [`checkpoint`] (reading and writing), [`config`] (sizes and form),
 //! [`engine`] (the [`emoface::engine::Engine`], with exact and windowed long-audio paths) and
 //! [`stream`] (the engine on a live stream, with a windowed audio encoder).
 
@@ -16,6 +17,7 @@ pub mod emotion_encoder;
 pub mod engine;
 pub mod model;
 mod nn;
+pub mod regularisation;
 pub mod stream;
 
 pub use cpu::amx_available;
@@ -28,6 +30,7 @@ use thiserror::Error;
 pub use config::{EmoFaceConfig, Form, Wav2Vec2Config};
 pub use engine::{LongAudio, NeuralEngine};
 pub use model::EmoFace;
+pub use regularisation::{Regularisation, TrainPass};
 pub use stream::{NeuralStream, StreamSettings};
 
 /// Everything that can go wrong loading or running the network.

@@ -19,6 +19,7 @@ use crate::checkpoint::{self, Weights};
 use crate::config::{CONTROLS, EmoFaceConfig, Form};
 use crate::emotion_encoder::EmotionEncoder;
 use crate::nn::{Linear, Precision};
+use crate::regularisation::{Regularisation, TrainPass, dropout};
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
@@ -69,10 +70,6 @@ impl EmoFace {
         let h = c.audio.hidden_size;
         let d = c.d_model;
         let audio_encoder = Wav2Vec2::load(&root.pp("audio_encoder"), &c.audio, precision)?;
-        // Training-only (SpecAugment): present in every wav2vec 2.0 state_dict, unused here.
-        if let Some(t) = w.get_optional("audio_encoder.masked_spec_embed") {
-            check_shape("audio_encoder.masked_spec_embed", &t, &[h])?;
-        }
         let pe = w.get_optional("pos_encoder.pe");
         if let Some(t) = &pe {
             let dims = t.dims();
@@ -153,6 +150,28 @@ impl EmoFace {
         weights: &[EmotionWeights],
         rows: Range<usize>,
     ) -> Result<Tensor> {
+        self.decode_with(features, first, weights, rows, None)
+    }
+
+    /// [`EmoFace::decode`] of a whole clip in training: dropout, LayerDrop and SpecAugment drawn
+    /// by `train` (see [`crate::regularisation`]).
+    pub fn decode_train(
+        &self,
+        features: &Tensor,
+        weights: &[EmotionWeights],
+        train: &mut TrainPass,
+    ) -> Result<Tensor> {
+        self.decode_with(features, 0, weights, 0..features.dim(0)?, Some(train))
+    }
+
+    fn decode_with(
+        &self,
+        features: &Tensor,
+        first: usize,
+        weights: &[EmotionWeights],
+        rows: Range<usize>,
+        mut train: Option<&mut TrainPass>,
+    ) -> Result<Tensor> {
         let t = features.dim(0)?;
         if rows.start >= rows.end || rows.end > t || weights.len() != t {
             return Err(NeuralError::Config(format!(
@@ -160,22 +179,28 @@ impl EmoFace {
                 weights.len()
             )));
         }
-        let hidden = self.audio_encoder.encode(features)?;
+        let hidden = match train.as_deref_mut() {
+            Some(pass) => self.audio_encoder.encode_train(features, pass)?,
+            None => self.audio_encoder.encode(features)?,
+        };
+        let pos_encoder_dropout = |r: &Regularisation| r.pos_encoder_dropout;
         let x = match self.config.form {
             Form::Reference => {
                 let x = self
                     .in_fn
                     .forward(&hidden.narrow(0, rows.start, rows.len())?)?;
                 let x = x.broadcast_add(&self.positions(0, 1)?)?;
+                let x = dropout(train.as_deref_mut(), x, pos_encoder_dropout)?;
                 let x = (x + self.emotion.forward(&weights[rows.clone()])?)?;
-                self.encoder.forward(&x)?
+                self.encoder.forward_with(&x, train)?
             }
             Form::Intended => {
                 let x = self.in_fn.forward(&hidden)?;
                 let x = (x + self.positions(first, first + t)?)?;
+                let x = dropout(train.as_deref_mut(), x, pos_encoder_dropout)?;
                 let x = (x + self.emotion.forward(weights)?)?;
                 self.encoder
-                    .forward(&x)?
+                    .forward_with(&x, train)?
                     .narrow(0, rows.start, rows.len())?
             }
         };
@@ -243,16 +268,4 @@ pub fn interpolate_align_corners(x: &Tensor, t: usize) -> Result<Tensor> {
         }
     }
     Ok(Tensor::from_vec(out, (t, c), &Device::Cpu)?)
-}
-
-fn check_shape(name: &str, t: &Tensor, shape: &[usize]) -> Result<()> {
-    if t.dims() == shape {
-        Ok(())
-    } else {
-        Err(NeuralError::Shape {
-            name: name.into(),
-            expected: format!("{shape:?}"),
-            found: t.dims().to_vec(),
-        })
-    }
 }

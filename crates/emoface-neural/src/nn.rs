@@ -14,6 +14,7 @@ use candle_core::{CpuStorage, D, DType, Device, Storage, Tensor};
 use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::cpu::{self, MatMut, MatRef, Packed};
+use crate::regularisation::TrainPass;
 
 pub use crate::cpu::Precision;
 
@@ -308,11 +309,38 @@ pub fn attention(qkv: &Tensor, heads: usize, precision: Precision) -> Result<Ten
     if let Some(y) = on_cpu(&[&qkv], |s| cpu::attention(s[0], t, heads, hd, precision)) {
         return cpu_tensor(y.map_err(NeuralError::Config)?, t, width);
     }
+    attention_ops(&qkv, heads, Ok)
+}
+
+/// [`attention`] in training, with dropout of probability `p` on the attention probabilities (as
+/// torch's `MultiheadAttention` and transformers' `Wav2Vec2Attention`).
+pub fn attention_train(
+    qkv: &Tensor,
+    heads: usize,
+    precision: Precision,
+    train: &mut TrainPass,
+    p: f64,
+) -> Result<Tensor> {
+    if p == 0.0 {
+        return attention(qkv, heads, precision);
+    }
+    attention_ops(&qkv.contiguous()?, heads, |probs| train.dropout(&probs, p))
+}
+
+/// [`attention`] on candle's differentiable ops, `probs` applied to each head's probabilities.
+fn attention_ops(
+    qkv: &Tensor,
+    heads: usize,
+    mut probs: impl FnMut(Tensor) -> Result<Tensor>,
+) -> Result<Tensor> {
+    let (_, width3) = qkv.dims2()?;
+    let width = width3 / 3;
+    let hd = width / heads;
     let mut out = Vec::with_capacity(heads);
     for h in 0..heads {
         let part = |i: usize| qkv.narrow(1, i * width + h * hd, hd);
         let scores = part(0)?.matmul(&part(1)?.t()?)?;
-        let p = candle_nn::ops::softmax(&scores, D::Minus1)?;
+        let p = probs(candle_nn::ops::softmax(&scores, D::Minus1)?)?;
         out.push(p.matmul(&part(2)?)?);
     }
     Ok(Tensor::cat(&out, D::Minus1)?)

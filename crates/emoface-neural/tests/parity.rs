@@ -175,8 +175,8 @@ fn differentiable_path_matches_and_reaches_every_parameter() {
             .forward(&emoface::audio::normalise(&case.raw), &case.weights)
             .unwrap();
         let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
-        // Not read by the forward: SpecAugment's mask vector (training only) and the stored
-        // positional table (a buffer, not a parameter).
+        // Not read by the inference forward: SpecAugment's mask vector (training only) and the
+        // stored positional table (a buffer, not a parameter).
         let unused = ["audio_encoder.masked_spec_embed", "pos_encoder.pe"];
         // The frozen conv feature extractor passes its output on as data, without a graph.
         let frozen = "audio_encoder.feature_extractor.";

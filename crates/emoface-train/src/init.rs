@@ -38,9 +38,10 @@ pub const PE_MAX_LEN: usize = 5000;
 const INITIALIZER_RANGE: f32 = 0.02;
 /// The frozen part: the conv feature extractor (its convs and layer 0's GroupNorm).
 pub const FROZEN_PREFIX: &str = "audio_encoder.feature_extractor.";
-/// Tensors in the checkpoint that are not trained here: SpecAugment's mask vector (it only gets a
-/// gradient where frames are masked) and the positional buffer (not a parameter).
-pub const NOT_TRAINED: [&str; 2] = ["audio_encoder.masked_spec_embed", "pos_encoder.pe"];
+/// Tensors in the checkpoint that are not trained: the positional buffer (a buffer, not a
+/// parameter). SpecAugment's `masked_spec_embed` is a parameter of `Wav2Vec2Model` and is trained,
+/// as in the reference, which freezes only the feature extractor.
+pub const NOT_TRAINED: [&str; 1] = ["pos_encoder.pe"];
 /// The positional conv's weight-norm pair in the newer layout.
 const POS_CONV: &str = "audio_encoder.encoder.pos_conv_embed.conv";
 

@@ -13,15 +13,19 @@ pub const BETA1: f64 = 0.9;
 pub const BETA2: f64 = 0.999;
 pub const EPS: f64 = 1e-8;
 
-/// Adam's moments for a list of parameters, and its step count.
+/// Adam's moments for a list of parameters, and its step counts.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {
     /// First moments, one buffer per parameter.
     pub m: Vec<Vec<f32>>,
     /// Second moments.
     pub v: Vec<Vec<f32>>,
-    /// Steps taken (torch's `state["step"]`; every parameter gets a gradient at every step here).
+    /// Optimizer steps taken.
     pub t: u64,
+    /// Steps each parameter has taken (torch's per-parameter `state["step"]`): a parameter that
+    /// got no gradient at a step (a layer LayerDrop skipped) is left alone, as torch skips a
+    /// parameter whose `grad` is `None`.
+    pub steps: Vec<u64>,
 }
 
 impl Adam {
@@ -31,26 +35,35 @@ impl Adam {
             .into_iter()
             .map(|n| (vec![0f32; n], vec![0f32; n]))
             .unzip();
-        Self { m, v, t: 0 }
+        Self {
+            steps: vec![0; m.len()],
+            m,
+            v,
+            t: 0,
+        }
     }
 
-    /// One step at learning rate `lr`: `params[i] -= ...` from `grads[i]`.
-    pub fn step(&mut self, lr: f64, params: &mut [&mut [f32]], grads: &[Vec<f32>]) {
+    /// One step at learning rate `lr`: `params[i] -= ...` from `grads[i]`, `None` for a
+    /// parameter without a gradient.
+    pub fn step(&mut self, lr: f64, params: &mut [&mut [f32]], grads: &[Option<&[f32]>]) {
         self.t += 1;
-        let t = self.t as i32;
-        let bias1 = 1.0 - BETA1.powi(t);
-        let bias2_sqrt = (1.0 - BETA2.powi(t)).sqrt();
-        let step_size = (lr / bias1) as f32;
         let b2 = BETA2 as f32;
         let (w1, w2) = ((1.0 - BETA1) as f32, (1.0 - BETA2) as f32);
-        let (bias2_sqrt, eps) = (bias2_sqrt as f32, EPS as f32);
-        for (((p, g), m), v) in params
+        let eps = EPS as f32;
+        for ((((p, g), m), v), steps) in params
             .iter_mut()
             .zip(grads)
             .zip(&mut self.m)
             .zip(&mut self.v)
+            .zip(&mut self.steps)
         {
-            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let Some(g) = g else { continue };
+            *steps += 1;
+            let t = *steps as i32;
+            let bias1 = 1.0 - BETA1.powi(t);
+            let bias2_sqrt = (1.0 - BETA2.powi(t)).sqrt() as f32;
+            let step_size = (lr / bias1) as f32;
+            for (((p, &g), m), v) in p.iter_mut().zip(*g).zip(m.iter_mut()).zip(v.iter_mut()) {
                 // torch's lerp_: m + w * (g - m).
                 *m += w1 * (g - *m);
                 *v = *v * b2 + w2 * g * g;
@@ -90,8 +103,8 @@ mod tests {
     fn adam_first_step_is_lr_times_sign() {
         let mut adam = Adam::new([3]);
         let mut p = vec![1.0f32, 1.0, 1.0];
-        adam.step(0.1, &mut [&mut p], &[vec![2.0, -0.5, 0.0]]);
+        adam.step(0.1, &mut [&mut p], &[Some(&[2.0, -0.5, 0.0])]);
         assert!((p[0] - 0.9).abs() < 1e-6 && (p[1] - 1.1).abs() < 1e-6 && p[2] == 1.0);
-        assert_eq!(adam.t, 1);
+        assert_eq!((adam.t, adam.steps[0]), (1, 1));
     }
 }

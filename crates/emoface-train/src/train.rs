@@ -6,13 +6,17 @@
 //!   stepped per epoch). `accumulate` clips make one step: their gradients are averaged (the last
 //!   group of an epoch may be smaller; it is averaged over its own clips).
 //! - **What is trained**: everything but the conv feature extractor (frozen, as the reference's
-//!   `freeze_feature_encoder`), the positional buffer and SpecAugment's mask vector (see
-//!   [`crate::init`]). The frozen part's output does not change, so each clip's 60 fps conv features
-//!   are computed once, at the start.
+//!   `freeze_feature_encoder`) and the positional buffer (see [`crate::init`]); SpecAugment's
+//!   `masked_spec_embed` is a parameter and learns from the frames it replaces. The frozen part's
+//!   output does not change, so each clip's 60 fps conv features are computed once, at the start.
+//! - **Regularisation** ([`Regularisation`], default the reference's): dropout, LayerDrop and
+//!   SpecAugment in the training forward ([`EmoFace::decode_train`]), drawn from a stream seeded
+//!   by the seed, the step and the clip's place in the step. A parameter that gets no gradient in a
+//!   step (a layer LayerDrop skipped for all its clips) is not touched by Adam, as in torch.
 //! - **Order**: the training clips are shuffled each epoch by a ChaCha8 stream seeded from the seed
 //!   and the epoch; the validation split (without a separate validation set) by one seeded from the
 //!   seed. Nothing random depends on earlier draws, so a resumed run draws what an uninterrupted
-//!   one draws.
+//!   one draws. Validation and checkpoints run the inference forward, without regularisation.
 //! - **Per step** the network is rebuilt from the parameters as candle `Var`s (its derived tensors —
 //!   folded weight norm, concatenated or folded projections — are computed at build time), run on
 //!   candle's differentiable ops, and `backward` gives every trained parameter its gradient.
@@ -37,7 +41,9 @@ use emoface::audio::Speech;
 use emoface::emotion::{EmotionTrack, EmotionWeights};
 use emoface::engine::{Engine, EngineError, Progress};
 use emoface_neural::checkpoint::{Source, Weights, save_safetensors};
-use emoface_neural::{EmoFace, EmoFaceConfig, LongAudio, NeuralEngine, Precision};
+use emoface_neural::{
+    EmoFace, EmoFaceConfig, LongAudio, NeuralEngine, Precision, Regularisation, TrainPass,
+};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -61,10 +67,13 @@ pub const RUN_JSON: &str = "run.json";
 const TEMP_PREFIX: &str = ".emoface-train-";
 /// Metadata key of the state's JSON.
 const STATE_KEY: &str = "emoface.train_state";
-const STATE_VERSION: u32 = 1;
-/// Stream salts, so that the split and the epoch orders never share draws.
+/// Version 2 trains `masked_spec_embed` and records per-parameter Adam steps; version 1 states
+/// (neither, and no regularisation) are read too.
+const STATE_VERSION: u32 = 2;
+/// Stream salts, so that the split, the epoch orders and the regularisation never share draws.
 const SPLIT_SALT: u64 = 0x5350_4c49_5421;
 const ORDER_SALT: u64 = 0x4f52_4445_5221;
+const REGULARISATION_SALT: u64 = 0x0044_524f_504f_5554;
 
 /// Everything that defines a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -95,11 +104,15 @@ pub struct TrainOptions {
     pub val_every: usize,
     /// Also save the training state every this many optimizer steps (0: at epoch ends only).
     pub save_every_steps: usize,
+    /// Dropout, LayerDrop and SpecAugment probabilities (a run of a version-1 state had none).
+    #[serde(default = "Regularisation::none")]
+    pub regularisation: Regularisation,
 }
 
 impl TrainOptions {
     /// The paper's settings: Adam lr 1e-5, StepLR 100 epochs / 0.995, 3000 epochs, batch 1,
-    /// wav2vec 2.0 random unless given; 5% of the data held out, validation every 10 epochs.
+    /// wav2vec 2.0 random unless given, the reference's regularisation
+    /// ([`Regularisation::reference`]); 5% of the data held out, validation every 10 epochs.
     pub fn paper(data: PathBuf, config: EmoFaceConfig) -> Self {
         Self {
             data,
@@ -115,6 +128,7 @@ impl TrainOptions {
             seed: 0,
             val_every: 10,
             save_every_steps: 0,
+            regularisation: Regularisation::reference(),
         }
     }
 
@@ -138,7 +152,12 @@ impl TrainOptions {
                 self.val_fraction
             ));
         }
-        Ok(())
+        self.regularisation.validate().map_err(|e| match e {
+            emoface_neural::NeuralError::Config(m) => {
+                Error::Options(format!("regularisation: {m}"))
+            }
+            e => Error::Neural(e),
+        })
     }
 }
 
@@ -511,7 +530,11 @@ pub struct Trainer {
     /// Names of the trained tensors, in the order of Adam's buffers.
     trained: Vec<String>,
     grads: Vec<Vec<f32>>,
-    checked: bool,
+    /// Which trained tensors got a gradient in the current step.
+    received: Vec<bool>,
+    regularisation: Regularisation,
+    /// Seeds the regularisation's draws, with the step and the clip's place in it.
+    seed: u64,
 }
 
 impl Trainer {
@@ -533,7 +556,7 @@ impl Trainer {
         let fits = |b: &Vec<Vec<f32>>| {
             b.len() == sizes.len() && b.iter().zip(&sizes).all(|(m, &n)| m.len() == n)
         };
-        if !fits(&adam.m) || !fits(&adam.v) {
+        if !fits(&adam.m) || !fits(&adam.v) || adam.steps.len() != sizes.len() {
             return Err(Error::Options(
                 "the optimizer state does not fit the parameters".into(),
             ));
@@ -546,13 +569,23 @@ impl Trainer {
             .collect::<Result<HashMap<_, _>>>()?;
         Ok(Self {
             grads: sizes.iter().map(|&n| vec![0f32; n]).collect(),
+            received: vec![false; sizes.len()],
             config,
             params,
             adam,
             constants,
             trained,
-            checked: false,
+            regularisation: Regularisation::none(),
+            seed: 0,
         })
+    }
+
+    /// Train with `regularisation`, its draws seeded by `seed` (with the step and the clip's place
+    /// in it, so that a resumed run draws what an uninterrupted one draws); the default is none.
+    pub fn with_regularisation(mut self, regularisation: Regularisation, seed: u64) -> Self {
+        self.regularisation = regularisation;
+        self.seed = seed;
+        self
     }
 
     pub fn config(&self) -> &EmoFaceConfig {
@@ -586,12 +619,18 @@ impl Trainer {
         for g in self.grads.iter_mut() {
             g.fill(0.0);
         }
+        self.received.fill(false);
         times.build = t0.elapsed();
         let mut loss_sum = 0f64;
-        for clip in clips {
+        let step = self.adam.t + 1;
+        for (k, clip) in clips.iter().enumerate() {
             let t0 = Instant::now();
+            let mut pass = TrainPass::new(
+                &self.regularisation,
+                regularisation_seed(self.seed, step, k),
+            );
             let y = model
-                .decode(&clip.features, 0, &clip.weights)
+                .decode_train(&clip.features, &clip.weights, &mut pass)
                 .map_err(|source| Error::Network {
                     audio: clip.audio.clone(),
                     source,
@@ -602,27 +641,35 @@ impl Trainer {
             times.forward += t0.elapsed();
             if !value.is_finite() {
                 return Err(Error::Options(format!(
-                    "{}: the loss is {value} at step {}: training diverged; try a lower --lr",
+                    "{}: the loss is {value} at step {step}: training diverged; try a lower --lr",
                     clip.audio.display(),
-                    self.adam.t + 1
                 )));
             }
             loss_sum += value;
             let t0 = Instant::now();
             let store = loss.backward()?;
             let mut missing = Vec::new();
-            for ((k, var), acc) in self.trained.iter().zip(&vars).zip(self.grads.iter_mut()) {
+            for (((k, var), acc), got) in self
+                .trained
+                .iter()
+                .zip(&vars)
+                .zip(self.grads.iter_mut())
+                .zip(self.received.iter_mut())
+            {
                 match store.get(var.as_tensor()) {
                     Some(g) => {
                         let g = g.flatten_all()?.to_vec1::<f32>()?;
                         for (a, &x) in acc.iter_mut().zip(&g) {
                             *a += x;
                         }
+                        *got = true;
                     }
+                    // A layer LayerDrop skipped, or no frame masked: no gradient, as in torch.
+                    None if !pass.reads(k) => {}
                     None => missing.push(k.as_str()),
                 }
             }
-            if !self.checked && !missing.is_empty() {
+            if !missing.is_empty() {
                 return Err(Error::Options(format!(
                     "no gradient reaches {} of the {} trained tensors (e.g. {}); the network's \
                      training path is broken",
@@ -631,7 +678,6 @@ impl Trainer {
                     missing[..missing.len().min(3)].join(", ")
                 )));
             }
-            self.checked = true;
             times.backward += t0.elapsed();
         }
         drop(model);
@@ -653,7 +699,13 @@ impl Trainer {
             .filter(|(k, _)| is_trained(k))
             .map(|(_, t)| t.data.as_mut_slice())
             .collect();
-        self.adam.step(lr, &mut slices, &self.grads);
+        let grads: Vec<Option<&[f32]>> = self
+            .grads
+            .iter()
+            .zip(&self.received)
+            .map(|(g, &got)| got.then_some(g.as_slice()))
+            .collect();
+        self.adam.step(lr, &mut slices, &grads);
         times.update = t0.elapsed();
         Ok((loss_sum / clips.len() as f64, times))
     }
@@ -712,7 +764,8 @@ struct State {
 }
 
 /// The training state as one safetensors file: the parameters (`model.*`), Adam's moments
-/// (`adam.m.*`, `adam.v.*`) and the JSON of `meta` in the metadata.
+/// (`adam.m.*`, `adam.v.*`) and step counts (`adam.step.*`, one f64 each: exact up to 2^53) and
+/// the JSON of `meta` in the metadata.
 fn write_state(path: &Path, meta: &StateMeta, params: &Params, adam: &Adam) -> Result<()> {
     let json = serde_json::to_string(meta).map_err(|e| Error::Options(e.to_string()))?;
     let mut data: Vec<(String, Tensor)> = Vec::new();
@@ -725,6 +778,8 @@ fn write_state(path: &Path, meta: &StateMeta, params: &Params, adam: &Adam) -> R
             let tensor = Tensor::from_slice(buf, t.shape.as_slice(), &Device::Cpu)?;
             data.push((format!("adam.{which}.{k}"), tensor));
         }
+        let steps = Tensor::from_slice(&[adam.steps[i] as f64], 1, &Device::Cpu)?;
+        data.push((format!("adam.step.{k}"), steps));
     }
     let metadata = HashMap::from([(STATE_KEY.to_string(), json)]);
     atomically(path, |tmp| {
@@ -761,9 +816,9 @@ impl State {
             .ok_or_else(|| bad(format!("not a training state (no {STATE_KEY} metadata)")))?;
         let meta: StateMeta =
             serde_json::from_str(json).map_err(|e| bad(format!("bad state metadata: {e}")))?;
-        if meta.version != STATE_VERSION {
+        if !(1..=STATE_VERSION).contains(&meta.version) {
             return Err(bad(format!(
-                "state version {} (this build reads {STATE_VERSION})",
+                "state version {} (this build reads 1 to {STATE_VERSION})",
                 meta.version
             )));
         }
@@ -778,9 +833,15 @@ impl State {
             }
         }
         let params = Params { tensors: params };
-        let (mut m, mut v) = (Vec::new(), Vec::new());
+        let (mut m, mut v, mut steps) = (Vec::new(), Vec::new(), Vec::new());
         for (k, t) in params.tensors.iter().filter(|(k, _)| is_trained(k)) {
+            // Version 1 did not train masked_spec_embed: it starts with fresh moments.
+            let fresh = meta.version == 1 && !tensors.contains_key(&format!("adam.m.{k}"));
             for (which, out) in [("m", &mut m), ("v", &mut v)] {
+                if fresh {
+                    out.push(vec![0f32; t.data.len()]);
+                    continue;
+                }
                 let moment = tensors
                     .remove(&format!("adam.{which}.{k}"))
                     .ok_or_else(|| bad(format!("no Adam moment for {k}")))?;
@@ -790,12 +851,31 @@ impl State {
                 }
                 out.push(moment.data);
             }
+            steps.push(match (meta.version, fresh) {
+                (1, true) => 0,
+                // Version 1 stepped every parameter at every step.
+                (1, false) => meta.steps,
+                _ => {
+                    let step = tensors
+                        .remove(&format!("adam.step.{k}"))
+                        .ok_or_else(|| bad(format!("no Adam step count for {k}")))?;
+                    let step = step.flatten_all()?.to_vec1::<f64>()?;
+                    match step.as_slice() {
+                        [n] if *n >= 0.0 => *n as u64,
+                        _ => return Err(bad(format!("bad Adam step count for {k}"))),
+                    }
+                }
+            });
         }
+        // Held in memory, and saved again, in this version's form.
+        let mut meta = meta;
+        meta.version = STATE_VERSION;
         Ok(Self {
             adam: Adam {
                 m,
                 v,
                 t: meta.steps,
+                steps,
             },
             meta,
             params,
@@ -921,7 +1001,9 @@ impl<'a> Run<'a> {
             )));
         }
         let State { meta, params, adam } = state;
-        let trainer = Trainer::new(meta.options.config.clone(), params, Some(adam))?;
+        let o = &meta.options;
+        let trainer = Trainer::new(o.config.clone(), params, Some(adam))?
+            .with_regularisation(o.regularisation.clone(), o.seed);
         let model = trainer.inference_model()?;
         let total = train_idx.len();
         let mut clips = Vec::with_capacity(total);
@@ -1126,6 +1208,14 @@ fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
     let stream = seed ^ ORDER_SALT ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(stream));
     order
+}
+
+/// The seed of the regularisation draws of clip `k` of optimizer step `step` (1-based): a stream
+/// of its own, whatever came before.
+fn regularisation_seed(seed: u64, step: u64, k: usize) -> u64 {
+    seed ^ REGULARISATION_SALT
+        ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (k as u64).wrapping_mul(0xD1B5_4A32_D192_ED03)
 }
 
 fn load_clip(clip: &Clip, model: &EmoFace) -> Result<TrainClip> {

@@ -125,7 +125,7 @@ fn fresh_parameters_build_the_network_in_both_forms() {
 }
 
 #[test]
-fn frozen_and_buffer_tensors_are_not_trained() {
+fn frozen_and_buffer_tensors_are_not_trained_the_rest_is() {
     assert!(!is_trained(
         "audio_encoder.feature_extractor.conv_layers.0.conv.weight"
     ));
@@ -133,7 +133,8 @@ fn frozen_and_buffer_tensors_are_not_trained() {
         "audio_encoder.feature_extractor.conv_layers.0.layer_norm.bias"
     ));
     assert!(!is_trained("pos_encoder.pe"));
-    assert!(!is_trained("audio_encoder.masked_spec_embed"));
+    // SpecAugment's vector is a parameter; the reference freezes only the feature extractor.
+    assert!(is_trained("audio_encoder.masked_spec_embed"));
     assert!(is_trained(
         "audio_encoder.feature_projection.projection.weight"
     ));

@@ -3,14 +3,16 @@
 //! A tiny network (`init::tiny_config`) on a synthetic dataset (`common::synthetic_dataset`: tones,
 //! noise bursts and silences whose kind, with the clip's emotion, fixes every label) must bring the
 //! training loss down by a clear factor and the validation MAE well below the trivial baseline (the
-//! mean training frame). A run stopped part-way (mid-epoch, at an epoch's end, more than once) and
-//! resumed must end with exactly the bytes of a run that was never stopped.
+//! mean training frame), without regularisation and with the reference's (dropout, LayerDrop and
+//! SpecAugment: the training loss is measured under them, so it falls less). A run stopped part-way
+//! (mid-epoch, at an epoch's end, more than once) and resumed, with regularisation, must end with
+//! exactly the bytes of a run that was never stopped.
 
 mod common;
 
 use std::path::Path;
 
-use emoface_neural::Form;
+use emoface_neural::{Form, Regularisation};
 use emoface_train::init::tiny_config;
 use emoface_train::train::{self, BEST, LAST, METRICS, Outcome, Resume, STATE_FILE, TrainOptions};
 
@@ -45,25 +47,25 @@ fn report(what: &str, o: &Outcome, secs: f64) {
     );
 }
 
-fn learns(form: Form, epochs: usize, loss_factor: f64) {
+fn learns(form: Form, regularisation: Regularisation, epochs: usize, loss: f64, share: f64) {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     common::synthetic_dataset(&data, 30, 5, 1);
     let t0 = std::time::Instant::now();
-    let out = train::train(
-        &dir.path().join("run"),
-        options(&data, form, epochs),
-        None,
-        &mut quiet,
-    )
-    .unwrap();
-    report(form.name(), &out, t0.elapsed().as_secs_f64());
+    let regularised = regularisation != Regularisation::none();
+    let o = TrainOptions {
+        regularisation,
+        ..options(&data, form, epochs)
+    };
+    let out = train::train(&dir.path().join("run"), o, None, &mut quiet).unwrap();
+    let what = format!("{}, regularised {regularised}", form.name());
+    report(&what, &out, t0.elapsed().as_secs_f64());
     assert_eq!(out.epochs_done, epochs);
     assert!(!out.stopped);
     let first = out.history[0].train_loss;
     let last = out.history.last().unwrap();
     assert!(
-        last.train_loss < first / loss_factor,
+        last.train_loss < first / loss,
         "training loss {first} -> {}",
         last.train_loss
     );
@@ -75,7 +77,7 @@ fn learns(form: Form, epochs: usize, loss_factor: f64) {
         (val.eye, base.eye, "eye"),
     ] {
         assert!(
-            v < b * 0.4,
+            v < b * share,
             "{region}: validation MAE {v} against baseline {b}"
         );
     }
@@ -88,12 +90,22 @@ fn learns(form: Form, epochs: usize, loss_factor: f64) {
 
 #[test]
 fn tiny_reference_network_learns_the_synthetic_task() {
-    learns(Form::Reference, 30, 50.0);
+    learns(Form::Reference, Regularisation::none(), 30, 50.0, 0.4);
 }
 
 #[test]
 fn tiny_intended_network_learns_the_synthetic_task() {
-    learns(Form::Intended, 20, 20.0);
+    learns(Form::Intended, Regularisation::none(), 20, 20.0, 0.4);
+}
+
+#[test]
+fn tiny_reference_network_learns_with_the_reference_regularisation() {
+    learns(Form::Reference, Regularisation::reference(), 30, 2.0, 0.4);
+}
+
+#[test]
+fn tiny_intended_network_learns_with_the_reference_regularisation() {
+    learns(Form::Intended, Regularisation::reference(), 20, 2.0, 0.6);
 }
 
 fn bytes(p: &Path) -> Vec<u8> {
