@@ -5,6 +5,12 @@ Shared by make_neural_fixtures.py (parity fixtures) and bench_neural_torch.py (s
 indexes its buffer by the batch dimension (every frame gets pe[0]), and the batch-first tensor goes
 into the sequence-first TransformerEncoder (attention over one token). The intended form uses real
 positions and attention across time.
+
+The paper's ablations (its sizes are not published; these are this project's choices):
+`decoder="lstm"`: `encoder` = nn.LSTM(d_model, d_model, decoder_layers) (sequence-first, as the
+transformer; unidirectional), `decoder="fc"`: `encoder` = decoder_layers x (Linear(d_model, d_model),
+ReLU) as an nn.Sequential; `positional_encoding=False` leaves `pos_encoder` out of the forward. In the
+reference form the LSTM gets the same batch-first tensor, so each frame is a sequence of one step.
 """
 
 import math
@@ -42,7 +48,7 @@ def sinusoid(n, d):
 
 class EmoFace(nn.Module):
     def __init__(self, w2v: Wav2Vec2Config, d_model=512, nhead=8, ffn=2048, layers=10, emo_dim=256,
-                 max_len=5000):
+                 max_len=5000, decoder="transformer", decoder_layers=2, positional_encoding=True):
         super().__init__()
         self.audio_encoder = Wav2Vec2Model(w2v)
         self.in_fn = nn.Linear(w2v.hidden_size, d_model)
@@ -50,9 +56,23 @@ class EmoFace(nn.Module):
         self.embed = nn.Embedding(7, emo_dim)
         self.emotion = nn.Sequential(nn.Linear(emo_dim, d_model), nn.LeakyReLU(0.2),
                                      nn.Linear(d_model, d_model))
-        layer = nn.TransformerEncoderLayer(d_model, nhead, ffn, dropout=0.1)
-        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.decoder = decoder
+        self.positional_encoding = positional_encoding
+        if decoder == "transformer":
+            layer = nn.TransformerEncoderLayer(d_model, nhead, ffn, dropout=0.1)
+            self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        elif decoder == "lstm":
+            self.encoder = nn.LSTM(d_model, d_model, decoder_layers)
+        elif decoder == "fc":
+            self.encoder = nn.Sequential(*[m for _ in range(decoder_layers)
+                                           for m in (nn.Linear(d_model, d_model), nn.ReLU())])
+        else:
+            raise ValueError(f"decoder {decoder!r}")
         self.out_fn = nn.Linear(d_model, 174)
+
+    def decode(self, x):
+        """The decoder on a sequence-first tensor."""
+        return self.encoder(x)[0] if self.decoder == "lstm" else self.encoder(x)
 
     def forward(self, audio, weights, form="reference"):
         """audio: (1, N) normalised 16 kHz; weights: (T, 7) emotion blend per frame."""
@@ -65,11 +85,12 @@ class EmoFace(nn.Module):
         x = self.in_fn(hidden)  # (1, T, d)
         emo = weights @ self.emotion(self.embed.weight)  # one-hot rows give emotion(embed(id))
         if form == "reference":
-            x = self.pos_encoder(x) + emo
-            x = self.encoder(x)  # sequence-first module on batch-first data: attention over 1 token
+            x = (self.pos_encoder(x) if self.positional_encoding else x) + emo
+            x = self.decode(x)  # sequence-first module on batch-first data: attention over 1 token
         else:
-            x = x + sinusoid(t, x.shape[-1]) + emo
-            x = self.encoder(x.transpose(0, 1)).transpose(0, 1)
+            if self.positional_encoding:
+                x = x + sinusoid(t, x.shape[-1])
+            x = self.decode((x + emo).transpose(0, 1)).transpose(0, 1)
         return self.out_fn(x)[0]
 
 

@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use emoface::engine::Engine;
 use emoface_neural::checkpoint::{self, Source, Weights};
 use emoface_neural::engine::DEFAULT_OVERLAP_S;
-use emoface_neural::{EmoFace, Form, LongAudio, NeuralEngine, Precision};
+use emoface_neural::{Decoder, EmoFace, Form, LongAudio, NeuralEngine, Precision};
 
 /// `animate` flags that select and tune the neural engine.
 #[derive(Args)]
@@ -168,10 +168,22 @@ pub fn inspect(args: InspectArgs) -> Result<()> {
     println!("form        {} (sizes from {sizes_from})", c.form.name());
     println!("wav2vec 2.0 {a}");
     println!("emotion     embedding {} -> {}", c.emotion_dim, c.d_model);
-    println!(
-        "Audio2Rig   {} layers, width {}, {} heads, FFN {}",
-        c.layers, c.d_model, c.heads, c.ffn_dim
-    );
+    match c.decoder {
+        Decoder::Transformer => println!(
+            "Audio2Rig   {} layers, width {}, {} heads, FFN {}",
+            c.layers, c.d_model, c.heads, c.ffn_dim
+        ),
+        Decoder::Lstm { layers } => {
+            println!("decoder     LSTM, {layers} layers, width {}", c.d_model)
+        }
+        Decoder::Fc { layers } => println!(
+            "decoder     fully connected, {layers} layers of width {} with ReLU",
+            c.d_model
+        ),
+    }
+    if !c.positional_encoding {
+        println!("positions   no positional encoding");
+    }
     println!("parameters  {}", weights.parameter_count());
     Ok(())
 }

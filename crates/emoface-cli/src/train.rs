@@ -4,19 +4,22 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use emoface_neural::{EmoFaceConfig, Form, Regularisation};
+use emoface_neural::{Decoder, EmoFaceConfig, Form, Regularisation};
 use emoface_train::train::{self, BEST, Event, LAST, LOSS_PNG, METRICS, Resume, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::model::FormArg;
 
 /// Flags that fix a run; `--resume` takes them from the run's state instead.
-const RUN_FLAGS: [&str; 24] = [
+const RUN_FLAGS: [&str; 27] = [
     "out",
     "config",
     "tiny",
     "form",
     "wav2vec2",
+    "decoder",
+    "decoder_layers",
+    "no_positional_encoding",
     "lr",
     "step_size",
     "gamma",
@@ -37,6 +40,16 @@ const RUN_FLAGS: [&str; 24] = [
     "pos_encoder_dropout",
     "audio2rig_dropout",
 ];
+
+/// Layers of an ablation decoder when not given (the paper gives no size).
+const ABLATION_LAYERS: usize = 2;
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum DecoderArg {
+    Transformer,
+    Lstm,
+    Fc,
+}
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -69,6 +82,16 @@ pub struct TrainArgs {
     /// independent) or `intended` (the paper's: positions, attention across time).
     #[arg(long, value_enum)]
     form: Option<FormArg>,
+    /// The decoder: `transformer` (the paper's Audio2Rig) or one of its ablations, `lstm` (torch's
+    /// nn.LSTM, width as Audio2Rig's) or `fc` (Linear + ReLU layers of that width).
+    #[arg(long, value_enum)]
+    decoder: Option<DecoderArg>,
+    /// Layers of the `lstm` or `fc` decoder [default: 2].
+    #[arg(long, value_name = "N")]
+    decoder_layers: Option<usize>,
+    /// Leave the positional encoding out (the paper's ablation).
+    #[arg(long)]
+    no_positional_encoding: bool,
     /// Start wav2vec 2.0 from a Hugging Face checkpoint: a folder with config.json and
     /// model.safetensors or pytorch_model.bin, or a hub id in the local hub cache (e.g.
     /// facebook/wav2vec2-base-960h, as the paper). Without it wav2vec 2.0 starts random.
@@ -213,6 +236,19 @@ fn options(args: &TrainArgs, data: &Path) -> Result<TrainOptions> {
             FormArg::Reference => Form::Reference,
             FormArg::Intended => Form::Intended,
         };
+    }
+    let layers = args.decoder_layers.unwrap_or(ABLATION_LAYERS);
+    config.decoder = match args.decoder {
+        Some(DecoderArg::Lstm) => Decoder::Lstm { layers },
+        Some(DecoderArg::Fc) => Decoder::Fc { layers },
+        Some(DecoderArg::Transformer) => Decoder::Transformer,
+        None => config.decoder,
+    };
+    if args.decoder_layers.is_some() && config.decoder == Decoder::Transformer {
+        bail!("--decoder-layers is for --decoder lstm or fc (the transformer's are in --config)");
+    }
+    if args.no_positional_encoding {
+        config.positional_encoding = false;
     }
     let mut o = TrainOptions::paper(data.to_path_buf(), config);
     o.val_data = args.val_data.clone();

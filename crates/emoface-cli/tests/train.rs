@@ -128,6 +128,38 @@ fn wav2vec2_starts_from_a_hugging_face_folder() {
     assert!(error_line(&r).contains("sizes"));
 }
 
+/// An ablation (the LSTM decoder) trains from the flags; `inspect` and `animate --model` read it.
+#[test]
+fn an_ablation_trains_inspects_and_animates() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    synth::synthetic_dataset(&data, 4, 3, 8);
+    let out = dir.path().join("run");
+    let mut args = tiny_run(&data, &out, "1");
+    args.extend(["--decoder", "lstm", "--no-positional-encoding"].map(String::from));
+    let r = run(&args);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let model = out.join("last.safetensors");
+    let info = emoface(&["inspect", s(&model)]);
+    let text = String::from_utf8_lossy(&info.stdout);
+    assert!(text.contains("decoder     LSTM, 2 layers"), "{text}");
+    assert!(text.contains("no positional encoding"), "{text}");
+    let wav = data.join("WAV/hap_000.wav");
+    let anim = emoface(&["animate", s(&wav), "--model", s(&model), "-o", "-"]);
+    assert!(anim.status.success(), "{}", stderr(&anim));
+    let r = emoface(&[
+        "train",
+        "--data",
+        s(&data),
+        "--out",
+        s(&dir.path().join("x")),
+        "--tiny",
+        "--decoder-layers",
+        "3",
+    ]);
+    assert!(error_line(&r).contains("--decoder-layers"));
+}
+
 /// Optimizer steps recorded in a run's state file (0 while there is none).
 fn saved_steps(state: &Path) -> u64 {
     let Ok(bytes) = std::fs::read(state) else {

@@ -2,7 +2,8 @@
 //!
 //! A checkpoint written by this project records its [`EmoFaceConfig`] as JSON in the safetensors
 //! metadata (key [`METADATA_CONFIG`]). A reference checkpoint records nothing: its sizes are then
-//! inferred from tensor shapes ([`EmoFaceConfig::infer`]) and its form is [`Form::Reference`]. Two
+//! inferred from tensor shapes ([`EmoFaceConfig::infer`]), its form is [`Form::Reference`] and its
+//! decoder the transformer with positional encoding (the ablations always carry metadata). Two
 //! sizes cannot be read from shapes; the rule for them is:
 //! - attention heads are `width / 64` in both encoders (the base sizes: 768 / 12 and 512 / 8);
 //! - conv strides are wav2vec 2.0's (5, 2, 2, 2, 2, 2, 2), so the kernels must be (10, 3, 3, 3, 3, 2, 2).
@@ -39,6 +40,33 @@ impl Form {
         match self {
             Form::Reference => "reference",
             Form::Intended => "intended",
+        }
+    }
+}
+
+/// What turns the frames (encoded audio, position and emotion) into rig values, `encoder.*` in the
+/// checkpoint: the paper's transformer (Audio2Rig) or one of its ablations. The paper does not give
+/// the ablations' sizes; both keep the width `d_model`, so `out_fn` is the same.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Decoder {
+    /// `layers` x torch `TransformerEncoderLayer` (the paper's model).
+    #[default]
+    Transformer,
+    /// torch `nn.LSTM(d_model, d_model, layers)`: unidirectional, sequence-first, as the
+    /// transformer is fed (`encoder.weight_ih_l0`, `weight_hh_l0`, `bias_ih_l0`, `bias_hh_l0`, ...).
+    Lstm { layers: usize },
+    /// `layers` x (`Linear(d_model, d_model)`, ReLU) as an `nn.Sequential` (`encoder.0`,
+    /// `encoder.2`, ...).
+    Fc { layers: usize },
+}
+
+impl Decoder {
+    pub fn name(self) -> &'static str {
+        match self {
+            Decoder::Transformer => "transformer",
+            Decoder::Lstm { .. } => "lstm",
+            Decoder::Fc { .. } => "fc",
         }
     }
 }
@@ -149,6 +177,18 @@ pub struct EmoFaceConfig {
     pub ffn_dim: usize,
     pub layers: usize,
     pub layer_norm_eps: f64,
+    /// The decoder; a config without one (every checkpoint before the ablations) has the
+    /// transformer.
+    #[serde(default)]
+    pub decoder: Decoder,
+    /// Whether `pos_encoder` adds its positions (false: the paper's no-positional-encoding
+    /// ablation, which also leaves out its dropout).
+    #[serde(default = "yes")]
+    pub positional_encoding: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl EmoFaceConfig {
@@ -163,12 +203,23 @@ impl EmoFaceConfig {
             ffn_dim: 2048,
             layers: 10,
             layer_norm_eps: 1e-5,
+            decoder: Decoder::Transformer,
+            positional_encoding: true,
         }
     }
 
     pub(crate) fn validate(&self) -> Result<(), NeuralError> {
         self.audio.validate()?;
-        check_heads("Audio2Rig", self.d_model, self.heads)
+        match self.decoder {
+            Decoder::Transformer => check_heads("Audio2Rig", self.d_model, self.heads),
+            Decoder::Lstm { layers: 0 } | Decoder::Fc { layers: 0 } => {
+                Err(NeuralError::Config(format!(
+                    "the {} decoder needs at least one layer",
+                    self.decoder.name()
+                )))
+            }
+            Decoder::Lstm { .. } | Decoder::Fc { .. } => Ok(()),
+        }
     }
 
     /// Sizes of a checkpoint without metadata, from its tensor shapes (see the module docs).
@@ -237,6 +288,8 @@ impl EmoFaceConfig {
             ffn_dim: dim("encoder.layers.0.linear1.weight", 0)?,
             layers: w.count_indexed(|i| format!("encoder.layers.{i}.linear1.weight")),
             layer_norm_eps: 1e-5,
+            decoder: Decoder::Transformer,
+            positional_encoding: true,
         };
         config.validate()?;
         Ok(config)

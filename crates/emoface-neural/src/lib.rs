@@ -27,7 +27,7 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
-pub use config::{EmoFaceConfig, Form, Wav2Vec2Config};
+pub use config::{Decoder, EmoFaceConfig, Form, Wav2Vec2Config};
 pub use engine::{LongAudio, NeuralEngine};
 pub use model::EmoFace;
 pub use regularisation::{Regularisation, TrainPass};

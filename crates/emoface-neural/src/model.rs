@@ -19,7 +19,7 @@ use crate::checkpoint::{self, Weights};
 use crate::config::{CONTROLS, EmoFaceConfig, Form};
 use crate::emotion_encoder::EmotionEncoder;
 use crate::nn::{Linear, Precision};
-use crate::regularisation::{Regularisation, TrainPass, dropout};
+use crate::regularisation::{TrainPass, dropout};
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
@@ -183,21 +183,18 @@ impl EmoFace {
             Some(pass) => self.audio_encoder.encode_train(features, pass)?,
             None => self.audio_encoder.encode(features)?,
         };
-        let pos_encoder_dropout = |r: &Regularisation| r.pos_encoder_dropout;
         let x = match self.config.form {
             Form::Reference => {
                 let x = self
                     .in_fn
                     .forward(&hidden.narrow(0, rows.start, rows.len())?)?;
-                let x = x.broadcast_add(&self.positions(0, 1)?)?;
-                let x = dropout(train.as_deref_mut(), x, pos_encoder_dropout)?;
+                let x = self.pos_encoder(x, 0..1, train.as_deref_mut())?;
                 let x = (x + self.emotion.forward(&weights[rows.clone()])?)?;
                 self.encoder.forward_with(&x, train)?
             }
             Form::Intended => {
                 let x = self.in_fn.forward(&hidden)?;
-                let x = (x + self.positions(first, first + t)?)?;
-                let x = dropout(train.as_deref_mut(), x, pos_encoder_dropout)?;
+                let x = self.pos_encoder(x, first..first + t, train.as_deref_mut())?;
                 let x = (x + self.emotion.forward(weights)?)?;
                 self.encoder
                     .forward_with(&x, train)?
@@ -207,9 +204,32 @@ impl EmoFace {
         self.out_fn.forward(&x)
     }
 
+    /// Whether the forward reads checkpoint tensor `name` (trainers check that every trained tensor
+    /// it reads gets a gradient): not the recurrent weights of the reference form's LSTM, whose
+    /// every sequence is one frame long.
+    pub fn reads(&self, name: &str) -> bool {
+        name.strip_prefix("encoder.")
+            .is_none_or(|rest| self.encoder.reads(rest))
+    }
+
     /// The conv stack (`audio_encoder.feature_extractor`), for callers that run it in pieces.
     pub fn feature_extractor(&self) -> &FeatureExtractor {
         &self.audio_encoder.feature_extractor
+    }
+
+    /// `pos_encoder`: the positions of `rows` added (one row is broadcast to every frame), then its
+    /// dropout in training; nothing without positional encoding (the ablation).
+    fn pos_encoder(
+        &self,
+        x: Tensor,
+        rows: Range<usize>,
+        train: Option<&mut TrainPass>,
+    ) -> Result<Tensor> {
+        if !self.config.positional_encoding {
+            return Ok(x);
+        }
+        let x = x.broadcast_add(&self.positions(rows.start, rows.end)?)?;
+        dropout(train, x, |r| r.pos_encoder_dropout)
     }
 
     /// Rows `from..to` of the sinusoidal table: the stored buffer's, computed beyond it.

@@ -248,3 +248,33 @@ fn raw_samples_and_a_range_of_rows_give_the_reference_rows() {
         assert!(model.decode_rows(&f, 0, &case.weights, rows).is_err());
     }
 }
+
+/// The paper's ablations (an LSTM decoder, a fully connected decoder, no positional encoding)
+/// against PyTorch (scripts/make_ablation_fixtures.py): safetensors with their config in the
+/// metadata, both forms.
+#[test]
+fn ablations_match_pytorch() {
+    let all = cases();
+    for name in ["lstm", "fc", "no_pe"] {
+        let w = checkpoint::load(&fixture(&format!("ablation_{name}.safetensors"))).unwrap();
+        let stored = w.config.clone().expect("the fixture records its config");
+        let expected = read(&format!("ablation_{name}_outputs.safetensors"));
+        for form in [Form::Reference, Form::Intended] {
+            let config = emoface_neural::EmoFaceConfig {
+                form,
+                ..stored.clone()
+            };
+            let model = EmoFace::with_config(&w, config, emoface_neural::Precision::F32).unwrap();
+            for i in [0, 2] {
+                let x = emoface::audio::normalise(&all[i].raw);
+                let y = model.forward(&x, &all[i].weights).unwrap();
+                let d = max_abs_diff(&y, &expected[&format!("case{i}.{}", form.name())]);
+                eprintln!(
+                    "ablation {name} case {i} {}: max abs diff {d:.3e}",
+                    form.name()
+                );
+                assert!(d <= TOLERANCE, "{name} case {i} {}: {d}", form.name());
+            }
+        }
+    }
+}

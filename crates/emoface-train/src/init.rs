@@ -13,7 +13,8 @@
 //!   with zero bias; LayerNorms ones/zeros. `nn.TransformerEncoder` deep-copies one layer, so every
 //!   Audio2Rig layer starts with the same values, as in torch. `out_fn` is zero (weight and bias),
 //!   as the reference sets it before training. `pos_encoder.pe` is the sinusoidal buffer
-//!   `(5000, 1, d_model)`.
+//!   `(5000, 1, d_model)`. The ablation decoders as torch initialises them: `nn.LSTM`'s weights and
+//!   biases uniform `±1/sqrt(hidden)`, the fully connected stack as `nn.Linear`.
 //!
 //! The positional conv is stored in the newer weight-norm layout
 //! (`...conv.parametrizations.weight.original0` = g `(1, 1, k)`, `original1` = v), so a trained
@@ -25,7 +26,7 @@ use std::collections::BTreeMap;
 use candle_core::{Device, Tensor};
 use emoface_neural::checkpoint::Weights;
 use emoface_neural::config::{CONTROLS, EMOTIONS};
-use emoface_neural::{EmoFaceConfig, Wav2Vec2Config};
+use emoface_neural::{Decoder, EmoFaceConfig, Wav2Vec2Config};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -70,6 +71,8 @@ pub fn tiny_config(form: emoface_neural::Form) -> EmoFaceConfig {
         ffn_dim: 64,
         layers: 2,
         layer_norm_eps: 1e-5,
+        decoder: Decoder::Transformer,
+        positional_encoding: true,
     }
 }
 
@@ -358,6 +361,39 @@ impl Init {
         self.put("embed.weight".into(), embed);
         self.torch_linear("emotion.0", e, d);
         self.torch_linear("emotion.2", d, d);
+        match c.decoder {
+            Decoder::Transformer => self.transformer(c),
+            Decoder::Lstm { layers } => {
+                // torch's nn.LSTM: every weight and bias uniform ±1/sqrt(hidden).
+                let b = 1.0 / (d as f32).sqrt();
+                for k in 0..layers {
+                    for (name, shape) in [
+                        ("weight_ih", vec![4 * d, d]),
+                        ("weight_hh", vec![4 * d, d]),
+                        ("bias_ih", vec![4 * d]),
+                        ("bias_hh", vec![4 * d]),
+                    ] {
+                        let t = self.uniform(&shape, -b, b);
+                        self.put(format!("encoder.{name}_l{k}"), t);
+                    }
+                }
+            }
+            Decoder::Fc { layers } => {
+                for i in 0..layers {
+                    self.torch_linear(&format!("encoder.{}", 2 * i), d, d);
+                }
+            }
+        }
+        self.put(
+            "out_fn.weight".into(),
+            HostTensor::filled(&[CONTROLS, d], 0.0),
+        );
+        self.put("out_fn.bias".into(), HostTensor::filled(&[CONTROLS], 0.0));
+        Ok(())
+    }
+
+    fn transformer(&mut self, c: &EmoFaceConfig) {
+        let d = c.d_model;
         // One layer, deep-copied into every slot (nn.TransformerEncoder's _get_clones).
         let mut layer: Vec<(&str, HostTensor)> = Vec::new();
         let bound = (6.0 / (d + 3 * d) as f32).sqrt();
@@ -389,12 +425,6 @@ impl Init {
                 self.put(format!("encoder.layers.{i}.{name}"), t.clone());
             }
         }
-        self.put(
-            "out_fn.weight".into(),
-            HostTensor::filled(&[CONTROLS, d], 0.0),
-        );
-        self.put("out_fn.bias".into(), HostTensor::filled(&[CONTROLS], 0.0));
-        Ok(())
     }
 }
 

@@ -664,8 +664,9 @@ impl Trainer {
                         }
                         *got = true;
                     }
-                    // A layer LayerDrop skipped, or no frame masked: no gradient, as in torch.
-                    None if !pass.reads(k) => {}
+                    // A layer LayerDrop skipped, no frame masked, a weight the decoder never
+                    // reads: no gradient, as in torch.
+                    None if !(pass.reads(k) && model.reads(k)) => {}
                     None => missing.push(k.as_str()),
                 }
             }

@@ -12,7 +12,7 @@ mod common;
 
 use std::path::Path;
 
-use emoface_neural::{Form, Regularisation};
+use emoface_neural::{Decoder, EmoFace, EmoFaceConfig, Form, Regularisation};
 use emoface_train::init::tiny_config;
 use emoface_train::train::{self, BEST, LAST, METRICS, Outcome, Resume, STATE_FILE, TrainOptions};
 
@@ -251,4 +251,39 @@ fn bad_options_are_refused_before_any_work() {
         assert!(e.contains(want), "{e}");
     }
     assert!(!dir.path().join("run").exists());
+}
+
+/// The paper's ablations train (the loss falls) and their checkpoints load with their decoder.
+#[test]
+fn ablation_networks_train_and_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    common::synthetic_dataset(&data, 12, 4, 3);
+    for (name, decoder, positional_encoding, form) in [
+        ("lstm", Decoder::Lstm { layers: 2 }, true, Form::Intended),
+        (
+            "lstm-reference",
+            Decoder::Lstm { layers: 2 },
+            true,
+            Form::Reference,
+        ),
+        ("fc", Decoder::Fc { layers: 2 }, true, Form::Reference),
+        ("no-pe", Decoder::Transformer, false, Form::Intended),
+    ] {
+        let config = EmoFaceConfig {
+            decoder,
+            positional_encoding,
+            ..tiny_config(form)
+        };
+        let o = TrainOptions {
+            config: config.clone(),
+            ..options(&data, form, 8)
+        };
+        let out = train::train(&dir.path().join(name), o, None, &mut quiet).unwrap();
+        let (first, last) = (out.history[0].train_loss, out.history[7].train_loss);
+        eprintln!("{name}: loss {first:.5} -> {last:.5}");
+        assert!(last < first * 0.9, "{name}: loss {first} -> {last}");
+        let model = EmoFace::load(&out.dir.join(LAST)).unwrap();
+        assert_eq!(model.config(), &config, "{name}");
+    }
 }
