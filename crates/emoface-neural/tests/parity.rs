@@ -175,8 +175,8 @@ fn differentiable_path_matches_and_reaches_every_parameter() {
             .forward(&emoface::audio::normalise(&case.raw), &case.weights)
             .unwrap();
         let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
-        // Not read by the forward: SpecAugment's mask vector (training only) and the stored
-        // positional table (a buffer, not a parameter).
+        // Not read by the inference forward: SpecAugment's mask vector (training only) and the
+        // stored positional table (a buffer, not a parameter).
         let unused = ["audio_encoder.masked_spec_embed", "pos_encoder.pe"];
         // The frozen conv feature extractor passes its output on as data, without a graph.
         let frozen = "audio_encoder.feature_extractor.";
@@ -246,5 +246,35 @@ fn raw_samples_and_a_range_of_rows_give_the_reference_rows() {
     let backwards = std::ops::Range { start: 2, end: 1 };
     for rows in [0..0, backwards, 0..t + 1] {
         assert!(model.decode_rows(&f, 0, &case.weights, rows).is_err());
+    }
+}
+
+/// The paper's ablations (an LSTM decoder, a fully connected decoder, no positional encoding)
+/// against PyTorch (scripts/make_ablation_fixtures.py): safetensors with their config in the
+/// metadata, both forms.
+#[test]
+fn ablations_match_pytorch() {
+    let all = cases();
+    for name in ["lstm", "fc", "no_pe"] {
+        let w = checkpoint::load(&fixture(&format!("ablation_{name}.safetensors"))).unwrap();
+        let stored = w.config.clone().expect("the fixture records its config");
+        let expected = read(&format!("ablation_{name}_outputs.safetensors"));
+        for form in [Form::Reference, Form::Intended] {
+            let config = emoface_neural::EmoFaceConfig {
+                form,
+                ..stored.clone()
+            };
+            let model = EmoFace::with_config(&w, config, emoface_neural::Precision::F32).unwrap();
+            for i in [0, 2] {
+                let x = emoface::audio::normalise(&all[i].raw);
+                let y = model.forward(&x, &all[i].weights).unwrap();
+                let d = max_abs_diff(&y, &expected[&format!("case{i}.{}", form.name())]);
+                eprintln!(
+                    "ablation {name} case {i} {}: max abs diff {d:.3e}",
+                    form.name()
+                );
+                assert!(d <= TOLERANCE, "{name} case {i} {}: {d}", form.name());
+            }
+        }
     }
 }

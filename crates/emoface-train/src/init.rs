@@ -13,7 +13,8 @@
 //!   with zero bias; LayerNorms ones/zeros. `nn.TransformerEncoder` deep-copies one layer, so every
 //!   Audio2Rig layer starts with the same values, as in torch. `out_fn` is zero (weight and bias),
 //!   as the reference sets it before training. `pos_encoder.pe` is the sinusoidal buffer
-//!   `(5000, 1, d_model)`.
+//!   `(5000, 1, d_model)`. The ablation decoders as torch initialises them: `nn.LSTM`'s weights and
+//!   biases uniform `±1/sqrt(hidden)`, the fully connected stack as `nn.Linear`.
 //!
 //! The positional conv is stored in the newer weight-norm layout
 //! (`...conv.parametrizations.weight.original0` = g `(1, 1, k)`, `original1` = v), so a trained
@@ -25,7 +26,7 @@ use std::collections::BTreeMap;
 use candle_core::{Device, Tensor};
 use emoface_neural::checkpoint::Weights;
 use emoface_neural::config::{CONTROLS, EMOTIONS};
-use emoface_neural::{EmoFaceConfig, Wav2Vec2Config};
+use emoface_neural::{Decoder, EmoFaceConfig, Wav2Vec2Config};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -38,9 +39,10 @@ pub const PE_MAX_LEN: usize = 5000;
 const INITIALIZER_RANGE: f32 = 0.02;
 /// The frozen part: the conv feature extractor (its convs and layer 0's GroupNorm).
 pub const FROZEN_PREFIX: &str = "audio_encoder.feature_extractor.";
-/// Tensors in the checkpoint that are not trained here: SpecAugment's mask vector (it only gets a
-/// gradient where frames are masked) and the positional buffer (not a parameter).
-pub const NOT_TRAINED: [&str; 2] = ["audio_encoder.masked_spec_embed", "pos_encoder.pe"];
+/// Tensors in the checkpoint that are not trained: the positional buffer (a buffer, not a
+/// parameter). SpecAugment's `masked_spec_embed` is a parameter of `Wav2Vec2Model` and is trained,
+/// as in the reference, which freezes only the feature extractor.
+pub const NOT_TRAINED: [&str; 1] = ["pos_encoder.pe"];
 /// The positional conv's weight-norm pair in the newer layout.
 const POS_CONV: &str = "audio_encoder.encoder.pos_conv_embed.conv";
 
@@ -69,6 +71,8 @@ pub fn tiny_config(form: emoface_neural::Form) -> EmoFaceConfig {
         ffn_dim: 64,
         layers: 2,
         layer_norm_eps: 1e-5,
+        decoder: Decoder::Transformer,
+        positional_encoding: true,
     }
 }
 
@@ -357,6 +361,39 @@ impl Init {
         self.put("embed.weight".into(), embed);
         self.torch_linear("emotion.0", e, d);
         self.torch_linear("emotion.2", d, d);
+        match c.decoder {
+            Decoder::Transformer => self.transformer(c),
+            Decoder::Lstm { layers } => {
+                // torch's nn.LSTM: every weight and bias uniform ±1/sqrt(hidden).
+                let b = 1.0 / (d as f32).sqrt();
+                for k in 0..layers {
+                    for (name, shape) in [
+                        ("weight_ih", vec![4 * d, d]),
+                        ("weight_hh", vec![4 * d, d]),
+                        ("bias_ih", vec![4 * d]),
+                        ("bias_hh", vec![4 * d]),
+                    ] {
+                        let t = self.uniform(&shape, -b, b);
+                        self.put(format!("encoder.{name}_l{k}"), t);
+                    }
+                }
+            }
+            Decoder::Fc { layers } => {
+                for i in 0..layers {
+                    self.torch_linear(&format!("encoder.{}", 2 * i), d, d);
+                }
+            }
+        }
+        self.put(
+            "out_fn.weight".into(),
+            HostTensor::filled(&[CONTROLS, d], 0.0),
+        );
+        self.put("out_fn.bias".into(), HostTensor::filled(&[CONTROLS], 0.0));
+        Ok(())
+    }
+
+    fn transformer(&mut self, c: &EmoFaceConfig) {
+        let d = c.d_model;
         // One layer, deep-copied into every slot (nn.TransformerEncoder's _get_clones).
         let mut layer: Vec<(&str, HostTensor)> = Vec::new();
         let bound = (6.0 / (d + 3 * d) as f32).sqrt();
@@ -388,12 +425,6 @@ impl Init {
                 self.put(format!("encoder.layers.{i}.{name}"), t.clone());
             }
         }
-        self.put(
-            "out_fn.weight".into(),
-            HostTensor::filled(&[CONTROLS, d], 0.0),
-        );
-        self.put("out_fn.bias".into(), HostTensor::filled(&[CONTROLS], 0.0));
-        Ok(())
     }
 }
 
