@@ -5,10 +5,12 @@
 //! the model interpolates them to 60 fps, and [`Wav2Vec2::encode`] projects and encodes those.
 
 use candle_core::{Device, Tensor};
+use rayon::prelude::*;
 
 use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::config::Wav2Vec2Config;
+use crate::cpu::{self, Epilogue, Threads};
 use crate::nn::{
     Activation, Conv, GroupedConv, LayerNorm, Linear, Precision, attention, attention_train,
     channel_norm_gelu, column_moments,
@@ -99,8 +101,13 @@ impl FeatureExtractor {
         while at < l0_len {
             let n = (l0_len - at).min(LAYER0_CHUNK);
             let span = &samples[at * s0..(at + n - 1) * s0 + k0];
-            let y = layer0.forward_act(&column(span)?, Activation::None)?;
-            column_moments(&y, &mut moments.sum, &mut moments.sq)?;
+            match layer0.forward_cpu(span, Epilogue::NONE, Threads::All) {
+                Some(y) => cpu::column_moments(&y, &mut moments.sum, &mut moments.sq),
+                None => {
+                    let y = layer0.forward_act(&column(span)?, Activation::None)?;
+                    column_moments(&y, &mut moments.sum, &mut moments.sq)?;
+                }
+            }
             at += n;
         }
         moments.frames += l0_len;
@@ -135,6 +142,9 @@ impl FeatureExtractor {
             .zip(&moments.sq)
             .map(|(s, q)| (1.0 / ((q / n - (s / n).powi(2)).max(0.0) + eps).sqrt()) as f32)
             .collect();
+        if self.convs.iter().all(Conv::is_packed) {
+            return self.forward_cpu(samples, frames, &mean, &inv_std);
+        }
         let mean = Tensor::from_vec(mean, c0, &Device::Cpu)?;
         let scale = Tensor::from_vec(inv_std, c0, &Device::Cpu)?.mul(&self.norm_w)?;
         let layer0 = &self.convs[0];
@@ -150,6 +160,59 @@ impl FeatureExtractor {
             out.push(x);
         }
         Ok(Tensor::cat(&out, 0)?)
+    }
+
+    /// [`FeatureExtractor::forward_with`] on the CPU kernels: short chunks of output frames, each
+    /// through the whole stack on one thread while its layers' outputs are in that core's cache,
+    /// the chunks in parallel. Layer 0's GroupNorm is the per-channel affine `v * s + o` of its
+    /// product's epilogue, with `s = w / std` and `o = b - mean * s`.
+    fn forward_cpu(
+        &self,
+        samples: &[f32],
+        frames: usize,
+        mean: &[f32],
+        inv_std: &[f32],
+    ) -> Result<Tensor> {
+        let (field, hop) = (self.receptive_field(), self.hop());
+        let on_host = |t: &Tensor| t.to_device(&Device::Cpu)?.to_vec1::<f32>();
+        let (w, b) = (on_host(&self.norm_w)?, on_host(&self.norm_b)?);
+        let scale: Vec<f32> = inv_std.iter().zip(&w).map(|(i, w)| i * w).collect();
+        let offset: Vec<f32> = b
+            .iter()
+            .zip(mean.iter().zip(&scale))
+            .map(|(b, (m, s))| b - m * s)
+            .collect();
+        let layer0 = Epilogue {
+            scale: Some(&scale),
+            bias: Some(&offset),
+            act: Activation::Gelu,
+        };
+        let gelu = Epilogue::bias(None, Activation::Gelu);
+        let c = self.convs.last().map_or(0, Conv::out_channels);
+        let workers = rayon::current_num_threads();
+        let chunk = frames.div_ceil(4 * workers).clamp(1, CPU_CHUNK);
+        // Enough chunks to keep every thread busy: each runs single-threaded products.
+        let inner = if frames.div_ceil(chunk) >= 2 * workers {
+            Threads::One
+        } else {
+            Threads::All
+        };
+        let mut out = vec![0f32; frames * c];
+        out.par_chunks_mut(chunk * c)
+            .enumerate()
+            .try_for_each(|(i, dst)| {
+                let j0 = i * chunk;
+                let j1 = j0 + dst.len() / c;
+                let span = &samples[j0 * hop..(j1 - 1) * hop + field];
+                let mut x = self.convs[0].forward_cpu(span, layer0, inner);
+                for conv in &self.convs[1..] {
+                    x = x.and_then(|x| conv.forward_cpu(&x, gelu, inner));
+                }
+                let x = x.ok_or_else(|| NeuralError::Config("conv weights not packed".into()))?;
+                dst.copy_from_slice(&x);
+                Ok::<_, NeuralError>(())
+            })?;
+        Ok(Tensor::from_vec(out, (frames, c), &Device::Cpu)?)
     }
 
     /// Samples one output frame sees.
@@ -185,6 +248,9 @@ fn column(span: &[f32]) -> Result<Tensor> {
 
 /// Output frames of the conv stack per chunk (20 s): large GEMMs, bounded memory.
 const CONV_CHUNK: usize = 1000;
+/// Most output frames per chunk on the CPU kernels (1 s): layer 0's output, the largest, is then
+/// 6.6 MB, and layer 1's half of that.
+const CPU_CHUNK: usize = 48;
 /// Layer-0 frames per chunk of the statistics pass.
 const LAYER0_CHUNK: usize = 64_000;
 

@@ -13,10 +13,10 @@ use candle_core::{CpuStorage, D, DType, Device, Storage, Tensor};
 
 use crate::NeuralError;
 use crate::checkpoint::Scope;
-use crate::cpu::{self, MatMut, MatRef, Packed};
+use crate::cpu::{self, Epilogue, MatMut, MatRef, Packed, Threads};
 use crate::regularisation::TrainPass;
 
-pub use crate::cpu::Precision;
+pub use crate::cpu::{Activation, Precision};
 
 type Result<T> = std::result::Result<T, NeuralError>;
 
@@ -97,31 +97,13 @@ fn host(x: &Tensor) -> Result<Tensor> {
         .contiguous()?)
 }
 
-/// The non-linearity applied after a block, fused into it on the CPU.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
-    None,
-    /// torch's exact (erf) GELU.
-    Gelu,
-    Relu,
-}
-
-impl Activation {
-    fn apply_cpu(self, y: &mut [f32]) {
-        match self {
-            Activation::None => {}
-            Activation::Gelu => cpu::gelu(y),
-            Activation::Relu => cpu::relu(y),
-        }
-    }
-
-    fn apply(self, y: Tensor) -> Result<Tensor> {
-        Ok(match self {
-            Activation::None => y,
-            Activation::Gelu => y.gelu_erf()?,
-            Activation::Relu => y.relu()?,
-        })
-    }
+/// `act` on candle's ops (the CPU kernels fuse it into their products).
+fn activate(y: Tensor, act: Activation) -> Result<Tensor> {
+    Ok(match act {
+        Activation::None => y,
+        Activation::Gelu => y.gelu_erf()?,
+        Activation::Relu => y.relu()?,
+    })
 }
 
 /// `y = x W^T + b`.
@@ -215,16 +197,13 @@ impl Linear {
                 inputs.extend(b.as_ref());
                 let y = on_host(&inputs, |s| {
                     let mut y = vec![0f32; rows * out_dim];
-                    if let Some(b) = s.get(1) {
-                        cpu::fill_rows(&mut y, b);
-                    }
                     cpu::matmul_packed(
                         MatMut::rows(&mut y, rows, out_dim),
                         MatRef::rows(s[0], rows, in_dim),
                         w,
-                        s.len() > 1,
+                        Epilogue::bias(s.get(1).copied(), act),
+                        Threads::All,
                     );
-                    act.apply_cpu(&mut y);
                     y
                 })?;
                 cpu_tensor(y, rows, out_dim)
@@ -235,7 +214,7 @@ impl Linear {
                     Some(b) => y.broadcast_add(b)?,
                     None => y,
                 };
-                act.apply(y)
+                activate(y, act)
             }
         }
     }
@@ -397,27 +376,53 @@ impl Conv {
         }
         let l_out = self.out_len(len);
         match &self.wk {
-            Matrix::Packed(w) => {
+            Matrix::Packed(_) => {
                 let x = host(x)?;
                 let y = on_host(&[&x], |d| {
-                    let mut y = vec![0f32; l_out * c_out];
-                    cpu::matmul_packed(
-                        MatMut::rows(&mut y, l_out, c_out),
-                        MatRef::new(d[0], l_out, k * c_in, s * c_in, 1),
-                        w,
-                        false,
-                    );
-                    act.apply_cpu(&mut y);
-                    y
-                })?;
+                    self.forward_cpu(d[0], Epilogue::bias(None, act), Threads::All)
+                })?
+                .ok_or_else(|| NeuralError::Config("conv weights are not packed".into()))?;
                 cpu_tensor(y, l_out, c_out)
             }
             Matrix::Tensor(wk) => {
                 let w = wk.reshape((c_out, k, c_in))?.permute((0, 2, 1))?;
                 let y = x.t()?.unsqueeze(0)?.conv1d(&w.contiguous()?, 0, s, 1, 1)?;
-                act.apply(y.squeeze(0)?.t()?)
+                activate(y.squeeze(0)?.t()?, act)
             }
         }
+    }
+
+    pub fn out_channels(&self) -> usize {
+        self.wk.out_dim().unwrap_or(0)
+    }
+
+    /// Whether [`Conv::forward_cpu`] runs: the weight is packed for the CPU kernels.
+    pub fn is_packed(&self) -> bool {
+        matches!(self.wk, Matrix::Packed(_))
+    }
+
+    /// The conv on time-major rows of `c_in` values (at least `kernel` rows) with `epilogue` after
+    /// it, `(L_out * out)` values out; `None` when the weight is not packed.
+    pub fn forward_cpu(
+        &self,
+        x: &[f32],
+        epilogue: Epilogue<'_>,
+        threads: Threads,
+    ) -> Option<Vec<f32>> {
+        let Matrix::Packed(w) = &self.wk else {
+            return None;
+        };
+        let (k, s, c_in) = (self.kernel, self.stride, self.c_in);
+        let l_out = self.out_len(x.len() / c_in);
+        let mut y = vec![0f32; l_out * w.n()];
+        cpu::matmul_packed(
+            MatMut::rows(&mut y, l_out, w.n()),
+            MatRef::new(x, l_out, k * c_in, s * c_in, 1),
+            w,
+            epilogue,
+            threads,
+        );
+        Some(y)
     }
 }
 
@@ -480,7 +485,6 @@ impl GroupedConv {
                 let (x, b) = (host(x)?, host(&self.b)?);
                 let y = on_host(&[&x, &b], |d| {
                     let mut y = vec![0f32; t * c];
-                    cpu::fill_rows(&mut y, d[1]);
                     let mut xg = vec![0f32; (t + 2 * pad) * cg];
                     for (gi, w) in ws.iter().enumerate() {
                         for (row, src) in xg[pad * cg..]
@@ -489,15 +493,16 @@ impl GroupedConv {
                         {
                             row.copy_from_slice(&src[gi * cg..(gi + 1) * cg]);
                         }
-                        // Straight into this group's columns of the output, on top of the bias.
+                        // Straight into this group's columns of the output.
+                        let bias = &d[1][gi * cg..(gi + 1) * cg];
                         cpu::matmul_packed(
                             MatMut::new(&mut y[gi * cg..], t, cg, c),
                             MatRef::new(&xg, t, k * cg, cg, 1),
                             w,
-                            true,
+                            Epilogue::bias(Some(bias), Activation::Gelu),
+                            Threads::All,
                         );
                     }
-                    cpu::gelu(&mut y);
                     y
                 })?;
                 cpu_tensor(y, t, c)
@@ -517,44 +522,23 @@ impl GroupedConv {
 }
 
 /// `gelu((x - mean) * scale + shift)` per channel of time-major `x`: wav2vec 2.0's layer-0
-/// GroupNorm (one group per channel) with its statistics given, then the layer's GELU.
+/// GroupNorm (one group per channel) with its statistics given, then the layer's GELU; on candle's
+/// ops (the CPU path fuses it into layer 0's product).
 pub fn channel_norm_gelu(
     x: &Tensor,
     mean: &Tensor,
     scale: &Tensor,
     shift: &Tensor,
 ) -> Result<Tensor> {
-    let x = x.contiguous()?;
-    let (rows, c) = x.dims2()?;
-    let fast = on_cpu(&[&x, mean, scale, shift], |d| {
-        let mut y = d[0].to_vec();
-        for row in y.chunks_exact_mut(c) {
-            for (((v, &m), &s), &b) in row.iter_mut().zip(d[1]).zip(d[2]).zip(d[3]) {
-                *v = (*v - m) * s + b;
-            }
-        }
-        cpu::gelu(&mut y);
-        y
-    });
-    if let Some(y) = fast {
-        return cpu_tensor(y, rows, c);
-    }
     Ok(x.broadcast_sub(mean)?
         .broadcast_mul(scale)?
         .broadcast_add(shift)?
         .gelu_erf()?)
 }
 
-/// Per-column sums and sums of squares of `(rows, C)` in f64.
+/// Adds the per-column sums and sums of squares of `(rows, C)` `x` to `sum` and `sq`, in f64.
 pub fn column_moments(x: &Tensor, sum: &mut [f64], sq: &mut [f64]) -> Result<()> {
-    let c = sum.len();
     let v = x.flatten_all()?.to_vec1::<f32>()?;
-    for row in v.chunks_exact(c) {
-        for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
-            let v = f64::from(v);
-            *s += v;
-            *q += v * v;
-        }
-    }
+    cpu::column_moments(&v, sum, sq);
     Ok(())
 }

@@ -93,14 +93,8 @@ pub enum Threads {
     One,
 }
 
-/// `dst = lhs * rhs`, or `dst += lhs * rhs` with `accumulate`.
-pub fn matmul(
-    dst: MatMut<'_>,
-    lhs: MatRef<'_>,
-    rhs: MatRef<'_>,
-    accumulate: bool,
-    threads: Threads,
-) {
+/// `dst = lhs * rhs` on the `gemm` crate: the product where AVX-512 is missing.
+pub fn matmul(dst: MatMut<'_>, lhs: MatRef<'_>, rhs: MatRef<'_>, threads: Threads) {
     assert!(
         lhs.rows == dst.rows && rhs.cols == dst.cols && lhs.cols == rhs.rows,
         "matmul {}x{} * {}x{} into {}x{}",
@@ -115,10 +109,8 @@ pub fn matmul(
         return;
     }
     if lhs.cols == 0 {
-        if !accumulate {
-            for row in dst.data.chunks_mut(dst.rs).take(dst.rows) {
-                row[..dst.cols].fill(0.0);
-            }
+        for row in dst.data.chunks_mut(dst.rs).take(dst.rows) {
+            row[..dst.cols].fill(0.0);
         }
         return;
     }
@@ -138,7 +130,7 @@ pub fn matmul(
             dst.data.as_mut_ptr(),
             1,
             dst.rs as isize,
-            accumulate,
+            false,
             lhs.data.as_ptr(),
             lhs.cs as isize,
             lhs.rs as isize,
@@ -188,7 +180,17 @@ pub(crate) use multiversion;
 
 mod packed;
 
-pub use packed::{Packed, Precision, amx_available, matmul_packed};
+pub use packed::{Epilogue, Packed, Precision, amx_available, matmul_packed};
+
+/// The non-linearity after a layer, fused into its product's [`Epilogue`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Activation {
+    #[default]
+    None,
+    /// torch's exact (erf) GELU.
+    Gelu,
+    Relu,
+}
 
 /// Lanes of the manual reductions: float sums are not reassociated by the compiler, so the loops
 /// keep this many partial sums to let it use vector registers.
@@ -277,16 +279,6 @@ fn gelu_body(x: &mut [f32]) {
     }
 }
 
-multiversion!(
-    /// GELU in place.
-    pub fn gelu_serial(x: &mut [f32]) => gelu_body
-);
-
-/// GELU in place, on all threads.
-pub fn gelu(x: &mut [f32]) {
-    x.par_chunks_mut(1 << 14).for_each(gelu_serial);
-}
-
 #[inline(always)]
 fn relu_body(x: &mut [f32]) {
     for v in x {
@@ -294,16 +286,38 @@ fn relu_body(x: &mut [f32]) {
     }
 }
 
+/// Channels per task of [`column_moments`].
+const MOMENT_COLUMNS: usize = 64;
+
+#[inline(always)]
+fn column_moments_body(x: &[f32], stride: usize, from: usize, sum: &mut [f64], sq: &mut [f64]) {
+    let n = sum.len();
+    for row in x.chunks_exact(stride) {
+        for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(&row[from..from + n]) {
+            let v = f64::from(v);
+            *s += v;
+            *q += v * v;
+        }
+    }
+}
+
 multiversion!(
-    /// ReLU in place.
-    pub fn relu(x: &mut [f32]) => relu_body
+    fn column_moments_serial(x: &[f32], stride: usize, from: usize, sum: &mut [f64], sq: &mut [f64])
+        => column_moments_body
 );
 
-/// Each row of `dst` set to `row`.
-pub fn fill_rows(dst: &mut [f32], row: &[f32]) {
-    for r in dst.chunks_exact_mut(row.len()) {
-        r.copy_from_slice(row);
-    }
+/// Adds the per-column sums and sums of squares of `x`, rows of `sum.len()`, in f64. Each column
+/// is summed over the rows in order, whatever the threads, so the sums do not depend on them.
+pub fn column_moments(x: &[f32], sum: &mut [f64], sq: &mut [f64]) {
+    let c = sum.len();
+    assert!(
+        c == sq.len() && x.len().is_multiple_of(c.max(1)),
+        "moments of rows of {c}"
+    );
+    sum.par_chunks_mut(MOMENT_COLUMNS)
+        .zip(sq.par_chunks_mut(MOMENT_COLUMNS))
+        .enumerate()
+        .for_each(|(i, (s, q))| column_moments_serial(x, c, i * MOMENT_COLUMNS, s, q));
 }
 
 #[inline(always)]
@@ -368,8 +382,8 @@ multiversion!(
 const QUERY_BLOCK: usize = 256;
 
 /// Multi-head attention without mask. `qkv` is `(t, 3 w)` rows of `[q | k | v]`, `w = heads * hd`,
-/// with `q` already scaled by `hd^-0.5`; the result is `(t, w)`, heads side by side. In bf16 the
-/// two products run on AMX, each head's keys and values packed once; softmax stays f32.
+/// with `q` already scaled by `hd^-0.5`; the result is `(t, w)`, heads side by side. Each head's
+/// keys and values are packed once for the packed kernels (AMX in bf16); softmax stays f32.
 pub fn attention(
     qkv: &[f32],
     t: usize,
@@ -385,20 +399,15 @@ pub fn attention(
     );
     let k = |h: usize| MatRef::new(&qkv[w + h * hd..], t, hd, 3 * w, 1);
     let v = |h: usize| MatRef::new(&qkv[2 * w + h * hd..], t, hd, 3 * w, 1);
-    let packed: Option<Vec<(Packed, Packed)>> = match precision {
-        Precision::F32 => None,
-        Precision::Bf16 => Some(
-            (0..heads)
-                .into_par_iter()
-                .map(|h| {
-                    Ok((
-                        Packed::new(k(h).t(), precision)?,
-                        Packed::new(v(h), precision)?,
-                    ))
-                })
-                .collect::<Result<_, String>>()?,
-        ),
-    };
+    let packed: Vec<(Packed, Packed)> = (0..heads)
+        .into_par_iter()
+        .map(|h| {
+            Ok((
+                Packed::new(k(h).t(), precision)?,
+                Packed::new(v(h), precision)?,
+            ))
+        })
+        .collect::<Result<_, String>>()?;
     let tasks: Vec<(usize, usize)> = (0..heads)
         .flat_map(|h| (0..t).step_by(QUERY_BLOCK).map(move |s| (h, s)))
         .collect();
@@ -409,18 +418,24 @@ pub fn attention(
             let q = MatRef::new(&qkv[start * 3 * w + h * hd..], len, hd, 3 * w, 1);
             let mut scores = vec![0f32; len * t];
             let mut out = vec![0f32; len * hd];
-            let scores_out = MatMut::rows(&mut scores, len, t);
-            match &packed {
-                None => matmul(scores_out, q, k(h).t(), false, Threads::One),
-                Some(p) => matmul_packed(scores_out, q, &p[h].0, false),
-            }
+            let (keys, values) = &packed[h];
+            let one = Threads::One;
+            matmul_packed(
+                MatMut::rows(&mut scores, len, t),
+                q,
+                keys,
+                Epilogue::NONE,
+                one,
+            );
             softmax_rows(&mut scores, t);
             let p_mat = MatRef::rows(&scores, len, t);
-            let out_mat = MatMut::rows(&mut out, len, hd);
-            match &packed {
-                None => matmul(out_mat, p_mat, v(h), false, Threads::One),
-                Some(p) => matmul_packed(out_mat, p_mat, &p[h].1, false),
-            }
+            matmul_packed(
+                MatMut::rows(&mut out, len, hd),
+                p_mat,
+                values,
+                Epilogue::NONE,
+                one,
+            );
             out
         })
         .collect();
@@ -515,12 +530,10 @@ mod tests {
             (10.0, 10.0),
         ];
         for (x, want) in cases {
-            let mut v = [x];
-            gelu_serial(&mut v);
+            let v = gelu_one(x);
             assert!(
-                (f64::from(v[0]) - want).abs() <= 1e-7 * (1.0 + f64::from(x.abs())),
-                "gelu({x}) = {} want {want}",
-                v[0]
+                (f64::from(v) - want).abs() <= 1e-7 * (1.0 + f64::from(x.abs())),
+                "gelu({x}) = {v} want {want}"
             );
         }
     }

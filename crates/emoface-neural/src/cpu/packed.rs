@@ -10,10 +10,13 @@
 //! - bf16 (opt-in): Intel AMX tiles, 32 x 32 per kernel call in four accumulator tiles; A and B
 //!   rounded to bf16 (nearest even), sums in f32. AMX is enabled through Linux's `arch_prctl`.
 //! - Without AVX-512 B stays row-major and the product goes to the `gemm` crate.
+//!
+//! An [`Epilogue`] (per-column scale and bias, then an activation) runs on each tile as its last
+//! block of depth is stored, while it is in L1: a layer's bias and GELU cost no pass of their own.
 
 use rayon::prelude::*;
 
-use super::{MatMut, MatRef, Threads};
+use super::{Activation, MatMut, MatRef, Threads};
 
 /// Columns per panel.
 const NR: usize = 32;
@@ -181,6 +184,72 @@ pub fn amx_available() -> bool {
     })
 }
 
+/// What is done to each output value after the product: `act(v * scale[j] + bias[j])` for column
+/// `j`, each part optional.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Epilogue<'a> {
+    pub scale: Option<&'a [f32]>,
+    pub bias: Option<&'a [f32]>,
+    pub act: Activation,
+}
+
+impl<'a> Epilogue<'a> {
+    /// The product as it is.
+    pub const NONE: Epilogue<'static> = Epilogue {
+        scale: None,
+        bias: None,
+        act: Activation::None,
+    };
+
+    /// A layer's bias, then `act`.
+    pub fn bias(bias: Option<&'a [f32]>, act: Activation) -> Self {
+        Self {
+            scale: None,
+            bias,
+            act,
+        }
+    }
+
+    /// Columns `from..` of the scale and bias: the epilogue of a block of columns.
+    fn columns(&self, from: usize) -> (&'a [f32], &'a [f32]) {
+        (
+            self.scale.map_or(&[][..], |s| &s[from..]),
+            self.bias.map_or(&[][..], |b| &b[from..]),
+        )
+    }
+
+    /// Applies the epilogue to `row`, which holds columns `from..from + row.len()`.
+    fn apply(&self, row: &mut [f32], from: usize) {
+        let (scale, bias) = self.columns(from);
+        if self.scale.is_some() || self.bias.is_some() || self.act != Activation::None {
+            epilogue_row(row, scale, bias, self.act);
+        }
+    }
+}
+
+#[inline(always)]
+fn epilogue_body(row: &mut [f32], scale: &[f32], bias: &[f32], act: Activation) {
+    if !scale.is_empty() {
+        for (v, &s) in row.iter_mut().zip(scale) {
+            *v *= s;
+        }
+    }
+    if !bias.is_empty() {
+        for (v, &b) in row.iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+    match act {
+        Activation::None => {}
+        Activation::Gelu => super::gelu_body(row),
+        Activation::Relu => super::relu_body(row),
+    }
+}
+
+super::multiversion!(
+    fn epilogue_row(row: &mut [f32], scale: &[f32], bias: &[f32], act: Activation) => epilogue_body
+);
+
 /// The output pointer shared by the tasks, each of which writes its own block of `C`.
 #[derive(Clone, Copy)]
 struct Out(*mut f32);
@@ -188,8 +257,14 @@ struct Out(*mut f32);
 unsafe impl Send for Out {}
 unsafe impl Sync for Out {}
 
-/// `dst = lhs * rhs`, or `dst += lhs * rhs` with `accumulate`, on all threads.
-pub fn matmul_packed(dst: MatMut<'_>, lhs: MatRef<'_>, rhs: &Packed, accumulate: bool) {
+/// `dst = epilogue(lhs * rhs)`, on the calling thread or on all of rayon's.
+pub fn matmul_packed(
+    dst: MatMut<'_>,
+    lhs: MatRef<'_>,
+    rhs: &Packed,
+    epilogue: Epilogue<'_>,
+    threads: Threads,
+) {
     assert!(
         lhs.rows == dst.rows && rhs.n == dst.cols && lhs.cols == rhs.k,
         "packed matmul {}x{} * {}x{} into {}x{}",
@@ -204,18 +279,34 @@ pub fn matmul_packed(dst: MatMut<'_>, lhs: MatRef<'_>, rhs: &Packed, accumulate:
     if m == 0 || n == 0 {
         return;
     }
+    if let Some(b) = epilogue.bias {
+        assert_eq!(b.len(), n, "bias of {} for {n} columns", b.len());
+    }
+    if let Some(s) = epilogue.scale {
+        assert_eq!(s.len(), n, "scale of {} for {n} columns", s.len());
+    }
     let mc = match rhs.data {
         Data::Plain(ref b) => {
-            return super::matmul(dst, lhs, MatRef::rows(b, k, n), accumulate, Threads::All);
+            let rs = dst.rs;
+            let out = dst.data.as_mut_ptr();
+            super::matmul(dst, lhs, MatRef::rows(b, k, n), threads);
+            for i in 0..m {
+                // SAFETY: row `i` of the output view, which `matmul` has finished with.
+                let row = unsafe { std::slice::from_raw_parts_mut(out.add(i * rs), n) };
+                epilogue.apply(row, 0);
+            }
+            return;
         }
         Data::F32(_) => MC_F32,
         Data::Bf16(_) => MC_AMX,
     };
     let panels = n.div_ceil(NR);
     let row_blocks = m.div_ceil(mc);
-    let groups = (4 * rayon::current_num_threads())
-        .div_ceil(row_blocks)
-        .clamp(1, panels);
+    let workers = match threads {
+        Threads::All => rayon::current_num_threads(),
+        Threads::One => 1,
+    };
+    let groups = (4 * workers).div_ceil(row_blocks).clamp(1, panels);
     let per = panels.div_ceil(groups);
     let tasks: Vec<(usize, usize)> = (0..row_blocks)
         .flat_map(|rb| (0..panels).step_by(per).map(move |p| (rb, p)))
@@ -230,7 +321,7 @@ pub fn matmul_packed(dst: MatMut<'_>, lhs: MatRef<'_>, rhs: &Packed, accumulate:
             .map(|rb| APack::new(lhs, block_rows(rb), k, &rhs.data))
             .collect()
     });
-    tasks.par_iter().for_each(|&(rb, p0)| {
+    let task = |&(rb, p0): &(usize, usize)| {
         let rows = block_rows(rb);
         let own;
         let a = match &shared {
@@ -243,14 +334,18 @@ pub fn matmul_packed(dst: MatMut<'_>, lhs: MatRef<'_>, rhs: &Packed, accumulate:
         let panels = p0..(p0 + per).min(panels);
         match (a, &rhs.data) {
             (APack::F32(a), Data::F32(b)) => {
-                block_f32(rows, panels, a, b, k, n, out, rs, accumulate)
+                block_f32(rows, panels, a, b, k, n, out, rs, &epilogue)
             }
             (APack::Bf16(a), Data::Bf16(b)) => {
-                block_amx(rows, panels, a, b, k, n, out, rs, accumulate)
+                block_amx(rows, panels, a, b, k, n, out, rs, &epilogue)
             }
             _ => unreachable!("A is packed for the kernel of B"),
         }
-    });
+    };
+    match threads {
+        Threads::All => tasks.par_iter().for_each(task),
+        Threads::One => tasks.iter().for_each(task),
+    }
 }
 
 /// A block of rows of A in the order its kernel reads them.
@@ -312,7 +407,8 @@ impl APack {
 }
 
 /// Writes a `rows x NR` tile (row stride `NR`) into `C` at `(r, p * NR)`, keeping the columns
-/// below `n`; adds to what is there unless `overwrite`.
+/// below `n`; adds to what is there unless `overwrite`, then applies `last`, the epilogue, after
+/// the last block of depth.
 #[allow(clippy::too_many_arguments)]
 fn store_tile(
     tile: &[f32],
@@ -323,6 +419,7 @@ fn store_tile(
     out: Out,
     rs: usize,
     overwrite: bool,
+    last: Option<&Epilogue<'_>>,
 ) {
     let cols = NR.min(n - p * NR);
     for i in 0..rows {
@@ -337,6 +434,9 @@ fn store_tile(
                 *d += s;
             }
         }
+        if let Some(e) = last {
+            e.apply(dst, p * NR);
+        }
     }
 }
 
@@ -350,11 +450,12 @@ fn block_f32(
     n: usize,
     out: Out,
     rs: usize,
-    accumulate: bool,
+    epilogue: &Epilogue<'_>,
 ) {
     let mut tile = [0f32; MR * NR];
     for k0 in (0..k).step_by(KC) {
         let kc = KC.min(k - k0);
+        let last = (k0 + kc == k).then_some(epilogue);
         let a = &a[rows.len() * k0..rows.len() * (k0 + kc)];
         for p in panels.clone() {
             let bp = &b[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
@@ -362,7 +463,7 @@ fn block_f32(
             for r in rows.clone().step_by(MR) {
                 let h = MR.min(rows.end - r);
                 kernel_f32(&a[off..off + h * kc], bp, h, kc, &mut tile);
-                store_tile(&tile, h, r, p, n, out, rs, k0 == 0 && !accumulate);
+                store_tile(&tile, h, r, p, n, out, rs, k0 == 0, last);
                 off += h * kc;
             }
         }
@@ -408,7 +509,7 @@ fn block_amx(
     n: usize,
     out: Out,
     rs: usize,
-    accumulate: bool,
+    epilogue: &Epilogue<'_>,
 ) {
     let steps = k.div_ceil(AMX_K);
     let kpad = steps * AMX_K;
@@ -433,7 +534,8 @@ fn block_amx(
                     tile.as_mut_ptr(),
                 );
                 // The tile is 32 rows of two 16-column halves side by side: row stride NR.
-                store_tile(&tile, 32.min(rows.end - r), r, p, n, out, rs, !accumulate);
+                let rows = 32.min(rows.end - r);
+                store_tile(&tile, rows, r, p, n, out, rs, true, Some(epilogue));
             }
         }
         amx::release();
@@ -589,7 +691,8 @@ mod tests {
         (c, scale)
     }
 
-    /// `relative` bounds the error as a fraction of `sum |a b|`.
+    /// `relative` bounds the error as a fraction of `sum |a b|`. The epilogue (scale 2 - j/n,
+    /// bias j/n, then ReLU) checks that each column gets its own.
     fn check(m: usize, n: usize, k: usize, precision: Precision, relative: f64) {
         let a: Vec<f32> = (0..m * k)
             .map(|i| ((i * 37 % 101) as f32) / 50.3 - 1.0)
@@ -605,20 +708,32 @@ mod tests {
             }
         };
         let (want, scale) = reference(&a, &b, m, n, k);
-        // Accumulating onto ones checks both the overwrite and the add paths.
-        let mut c = vec![1f32; m * n];
-        matmul_packed(
-            MatMut::rows(&mut c, m, n),
-            MatRef::rows(&a, m, k),
-            &packed,
-            true,
-        );
-        for (i, ((&c, &w), &s)) in c.iter().zip(&want).zip(&scale).enumerate() {
-            let err = (f64::from(c) - 1.0 - w).abs();
-            assert!(
-                err <= relative * (s + 1.0),
-                "{precision:?} {m}x{n}x{k} at {i}: {c} - 1 vs {w}, error {err} > {relative} x {s}"
+        let col_scale: Vec<f32> = (0..n).map(|j| 2.0 - j as f32 / n as f32).collect();
+        let col_bias: Vec<f32> = (0..n).map(|j| j as f32 / n as f32).collect();
+        let epilogue = Epilogue {
+            scale: Some(&col_scale),
+            bias: Some(&col_bias),
+            act: Activation::Relu,
+        };
+        for threads in [Threads::All, Threads::One] {
+            // Garbage in the output checks that nothing is added to what was there.
+            let mut c = vec![f32::NAN; m * n];
+            matmul_packed(
+                MatMut::rows(&mut c, m, n),
+                MatRef::rows(&a, m, k),
+                &packed,
+                epilogue,
+                threads,
             );
+            for (i, ((&c, &w), &s)) in c.iter().zip(&want).zip(&scale).enumerate() {
+                let j = i % n;
+                let expected = (w * f64::from(col_scale[j]) + f64::from(col_bias[j])).max(0.0);
+                let err = (f64::from(c) - expected).abs();
+                assert!(
+                    err <= 2.0 * relative * (s + 1.0),
+                    "{precision:?} {threads:?} {m}x{n}x{k} at {i}: {c} vs {expected}, error {err}"
+                );
+            }
         }
     }
 
