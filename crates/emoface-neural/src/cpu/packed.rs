@@ -4,8 +4,9 @@
 //! kernel reads it, so no product ever repacks a weight; A (the activations) is copied per block
 //! of rows into the kernel's order, which also makes any strided A (a conv's im2col view) cheap.
 //!
-//! - f32: an AVX-512 micro-kernel of 12 x 32 (24 accumulators), `KC`-deep blocks that keep a B
-//!   panel in L1. On small row counts (a 1 s clip is 60 frames) it runs about twice as fast as the
+//! - f32: an AVX-512 micro-kernel of 12 x 32 (24 accumulators), in `KC`-deep blocks: a strip of
+//!   12 rows of A stays in L1 while up to [`NC_PANELS`] panels of B stream past it from L2 (the
+//!   order of BLIS; the reverse order ran about 15% slower here). On small row counts (a 1 s clip is 60 frames) it runs about twice as fast as the
 //!   `gemm` crate, which packs B on every call.
 //! - bf16 (opt-in): Intel AMX tiles, 32 x 32 per kernel call in four accumulator tiles; A and B
 //!   rounded to bf16 (nearest even), sums in f32. AMX is enabled through Linux's `arch_prctl`.
@@ -22,11 +23,14 @@ use super::{Activation, MatMut, MatRef, Threads};
 const NR: usize = 32;
 /// Rows per f32 micro-kernel call.
 const MR: usize = 12;
-/// Depth of an f32 block: a `KC x NR` B panel (32 KB) stays in L1.
+/// Depth of an f32 block.
 const KC: usize = 256;
 /// Rows per task: f32 blocks of 8 micro-kernel strips, AMX blocks of 2 tile strips.
 const MC_F32: usize = 8 * MR;
 const MC_AMX: usize = 64;
+/// Most panels per task: a task's `KC`-deep slice of B (512 KB) stays in L2 while each strip of A
+/// (12 KB) stays in L1 and runs across it.
+const NC_PANELS: usize = 16;
 /// Depth of one AMX step (a tile row holds 32 bf16).
 const AMX_K: usize = 32;
 
@@ -306,7 +310,10 @@ pub fn matmul_packed(
         Threads::All => rayon::current_num_threads(),
         Threads::One => 1,
     };
-    let groups = (4 * workers).div_ceil(row_blocks).clamp(1, panels);
+    let groups = (4 * workers)
+        .div_ceil(row_blocks)
+        .max(panels.div_ceil(NC_PANELS))
+        .clamp(1, panels);
     let per = panels.div_ceil(groups);
     let tasks: Vec<(usize, usize)> = (0..row_blocks)
         .flat_map(|rb| (0..panels).step_by(per).map(move |p| (rb, p)))
@@ -457,15 +464,15 @@ fn block_f32(
         let kc = KC.min(k - k0);
         let last = (k0 + kc == k).then_some(epilogue);
         let a = &a[rows.len() * k0..rows.len() * (k0 + kc)];
-        for p in panels.clone() {
-            let bp = &b[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
-            let mut off = 0;
-            for r in rows.clone().step_by(MR) {
-                let h = MR.min(rows.end - r);
+        let mut off = 0;
+        for r in rows.clone().step_by(MR) {
+            let h = MR.min(rows.end - r);
+            for p in panels.clone() {
+                let bp = &b[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
                 kernel_f32(&a[off..off + h * kc], bp, h, kc, &mut tile);
                 store_tile(&tile, h, r, p, n, out, rs, k0 == 0, last);
-                off += h * kc;
             }
+            off += h * kc;
         }
     }
 }
