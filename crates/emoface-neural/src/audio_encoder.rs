@@ -197,7 +197,7 @@ impl FeatureExtractor {
         } else {
             Threads::All
         };
-        let mut out = vec![0f32; frames * c];
+        let mut out = cpu::zeroed(frames * c);
         out.par_chunks_mut(chunk * c)
             .enumerate()
             .try_for_each(|(i, dst)| {

@@ -18,9 +18,11 @@ use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
+use rayon::prelude::*;
 
 use crate::NeuralError;
 use crate::config::{EmoFaceConfig, METADATA_CONFIG, Wav2Vec2Config};
+use crate::cpu;
 
 /// Keys under which training scripts commonly nest a state_dict.
 const NESTED_KEYS: [&str; 5] = ["state_dict", "model", "model_state_dict", "module", "net"];
@@ -391,11 +393,13 @@ fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
         .map_err(|e| bad(path, format!("invalid safetensors file: {e}")))?;
     let tensors = st
         .tensors()
-        .into_iter()
-        .map(|(name, _)| {
-            let t = st
-                .load(&name, &Device::Cpu)
-                .map_err(|e| bad(path, format!("tensor {name}: {e}")))?;
+        .into_par_iter()
+        .map(|(name, view)| {
+            let t = match f32_tensor(&view) {
+                Some(t) => t,
+                None => st.load(&name, &Device::Cpu),
+            }
+            .map_err(|e| bad(path, format!("tensor {name}: {e}")))?;
             Ok((name, t))
         })
         .collect::<Result<HashMap<_, _>, NeuralError>>()?;
@@ -409,6 +413,20 @@ fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
         None => None,
     };
     Weights::from_tensors(tensors, Source::Safetensors, config)
+}
+
+/// An f32 tensor copied out of the mapped file into a buffer of [`cpu::zeroed`] (huge pages for
+/// large ones; candle's own copy faults in every 4 KB page); `None` for other types.
+fn f32_tensor(view: &safetensors::tensor::TensorView<'_>) -> Option<candle_core::Result<Tensor>> {
+    if view.dtype() != safetensors::Dtype::F32 {
+        return None;
+    }
+    let bytes = view.data();
+    let mut values: Vec<f32> = cpu::zeroed(bytes.len() / 4);
+    for (v, b) in values.iter_mut().zip(bytes.chunks_exact(4)) {
+        *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    }
+    Some(Tensor::from_vec(values, view.shape(), &Device::Cpu))
 }
 
 /// The `__metadata__` of a safetensors header (8-byte little-endian length, then JSON).

@@ -196,7 +196,7 @@ impl Linear {
                 let mut inputs = vec![&x];
                 inputs.extend(b.as_ref());
                 let y = on_host(&inputs, |s| {
-                    let mut y = vec![0f32; rows * out_dim];
+                    let mut y = cpu::zeroed(rows * out_dim);
                     cpu::matmul_packed(
                         MatMut::rows(&mut y, rows, out_dim),
                         MatRef::rows(s[0], rows, in_dim),
@@ -414,7 +414,7 @@ impl Conv {
         };
         let (k, s, c_in) = (self.kernel, self.stride, self.c_in);
         let l_out = self.out_len(x.len() / c_in);
-        let mut y = vec![0f32; l_out * w.n()];
+        let mut y = cpu::zeroed(l_out * w.n());
         cpu::matmul_packed(
             MatMut::rows(&mut y, l_out, w.n()),
             MatRef::new(x, l_out, k * c_in, s * c_in, 1),
@@ -484,7 +484,7 @@ impl GroupedConv {
             GroupWeights::Packed(ws) => {
                 let (x, b) = (host(x)?, host(&self.b)?);
                 let y = on_host(&[&x, &b], |d| {
-                    let mut y = vec![0f32; t * c];
+                    let mut y = cpu::zeroed(t * c);
                     let mut xg = vec![0f32; (t + 2 * pad) * cg];
                     for (gi, w) in ws.iter().enumerate() {
                         for (row, src) in xg[pad * cg..]

@@ -147,6 +147,33 @@ pub fn matmul(dst: MatMut<'_>, lhs: MatRef<'_>, rhs: MatRef<'_>, threads: Thread
     }
 }
 
+/// Buffers from this size on ask for transparent huge pages.
+const HUGE_BUFFER: usize = 4 << 20;
+
+/// `n` zeros. A large buffer is marked for transparent huge pages before anything touches it, so
+/// that filling it costs one page fault per 2 MB instead of one per 4 KB (at load, faults were a
+/// quarter of the time).
+pub fn zeroed<T: Copy + Default>(n: usize) -> Vec<T> {
+    // For numbers `vec!` asks the allocator for zeroed memory, which large sizes get untouched
+    // from the kernel.
+    let v = vec![T::default(); n];
+    let bytes = n * std::mem::size_of::<T>();
+    #[cfg(target_os = "linux")]
+    if bytes >= HUGE_BUFFER {
+        const HUGE: usize = 2 << 20;
+        let start = (v.as_ptr() as usize).next_multiple_of(HUGE);
+        let end = (v.as_ptr() as usize + bytes) & !(HUGE - 1);
+        if end > start {
+            // SAFETY: the range lies inside `v`'s allocation; the advice changes how the kernel
+            // backs those pages, never their contents. A refusal (THP off) changes nothing.
+            unsafe {
+                libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    v
+}
+
 /// Rows handed to one task by the row-wise kernels.
 const ROWS_PER_TASK: usize = 16;
 
@@ -439,7 +466,7 @@ pub fn attention(
             out
         })
         .collect();
-    let mut out = vec![0f32; t * w];
+    let mut out = zeroed(t * w);
     for (&(h, start), block) in tasks.iter().zip(&blocks) {
         for (i, row) in block.chunks_exact(hd).enumerate() {
             let at = (start + i) * w + h * hd;

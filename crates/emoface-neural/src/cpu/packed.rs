@@ -85,16 +85,18 @@ impl Packed {
                         .into());
                 }
                 let steps = k.div_ceil(AMX_K);
-                let mut d = vec![0u16; panels * steps * 2 * 512];
+                let mut d = super::zeroed(panels * steps * 2 * 512);
                 // Panel p, step q, half h: a 16 x 16 tile of pairs, pair (r, c) holding rows
                 // 2r and 2r + 1 of the step at column 16h + c of the panel.
+                // Rows outer, so that the panel's 32 columns of B (a weight's rows, as
+                // transposed) are read a cache line at a time.
                 d.par_chunks_mut(steps * 1024)
                     .enumerate()
                     .for_each(|(p, panel)| {
-                        for col in p * NR..n.min((p + 1) * NR) {
-                            let (h, c) = ((col % NR) / 16, col % 16);
-                            for row in 0..k {
-                                let (q, r, e) = (row / AMX_K, (row % AMX_K) / 2, row % 2);
+                        for row in 0..k {
+                            let (q, r, e) = (row / AMX_K, (row % AMX_K) / 2, row % 2);
+                            for col in p * NR..n.min((p + 1) * NR) {
+                                let (h, c) = ((col % NR) / 16, col % 16);
                                 panel[(q * 2 + h) * 512 + r * 32 + c * 2 + e] = bf16(at(row, col));
                             }
                         }
@@ -102,18 +104,19 @@ impl Packed {
                 Data::Bf16(d)
             }
             Precision::F32 if avx512_available() => {
-                let mut d = vec![0f32; panels * k * NR];
+                let mut d = super::zeroed(panels * k * NR);
                 d.par_chunks_mut(k * NR).enumerate().for_each(|(p, panel)| {
-                    for j in 0..NR.min(n - p * NR) {
-                        for kk in 0..k {
-                            panel[kk * NR + j] = at(kk, p * NR + j);
+                    let cols = NR.min(n - p * NR);
+                    for (kk, step) in panel.chunks_exact_mut(NR).enumerate() {
+                        for (j, v) in step[..cols].iter_mut().enumerate() {
+                            *v = at(kk, p * NR + j);
                         }
                     }
                 });
                 Data::F32(d)
             }
             Precision::F32 => {
-                let mut d = vec![0f32; k * n];
+                let mut d = super::zeroed(k * n);
                 for (i, row) in d.chunks_exact_mut(n.max(1)).enumerate().take(k) {
                     for (j, v) in row.iter_mut().enumerate() {
                         *v = at(i, j);
