@@ -755,6 +755,8 @@ mod tests {
             (60, 70, 300),
             (97, 64, 513),
             (200, 5, 40),
+            // More panels than one task takes.
+            (30, 600, 40),
         ] {
             check(
                 m,
