@@ -11,7 +11,11 @@
 //! Audio2Rig query and key projections, which the reference form never needs; this engine folds
 //! the value path's two products into one) against the f32 matmul peak each side measures here.
 //! The last columns are the bf16 output's distance from the f32 output (max and mean absolute,
-//! over all 174 values of all frames, before post-processing).
+//! over all 174 values of all frames, before post-processing), and the f32 model's load time.
+//!
+//! `--rounds N` (default 3) runs the three engines in turn N times per length and keeps each one's
+//! best: on a shared machine whose speed drifts over tens of seconds, alternating keeps the ratios
+//! fair.
 
 use std::path::Path;
 use std::process::Command;
@@ -22,17 +26,26 @@ use emoface_neural::{EmoFace, EmoFaceConfig, Precision};
 type Error = Box<dyn std::error::Error>;
 
 fn main() -> Result<(), Error> {
-    let args: Vec<String> = std::env::args()
+    let mut args: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| a != "--bench")
         .collect();
+    let mut rounds = 3;
+    if let Some(i) = args.iter().position(|a| a == "--rounds") {
+        rounds = args
+            .get(i + 1)
+            .ok_or("--rounds needs a count")?
+            .parse::<usize>()?
+            .max(1);
+        args.drain(i..i + 2);
+    }
     match args.first().map(String::as_str) {
         Some("--one") => return one(&args[1], args[2].parse()?, precision(&args[3])?),
         Some("--distance") => return distance(&args[1], args[2].parse()?),
         _ => {}
     }
     let Some(model) = args.first() else {
-        return Err("usage: neural MODEL.pth [SECONDS...]".into());
+        return Err("usage: neural MODEL.pth [SECONDS...] [--rounds N]".into());
     };
     let lengths: Vec<f64> = if args.len() > 1 {
         args[1..]
@@ -53,7 +66,7 @@ fn main() -> Result<(), Error> {
     );
     let bf16 = emoface_neural::amx_available();
     println!(
-        "{:>6} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>9} {:>9}",
+        "{:>6} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>9} {:>9} | {:>6}",
         "audio",
         "f32",
         "GFLOP/s",
@@ -66,7 +79,8 @@ fn main() -> Result<(), Error> {
         "torch/f32",
         "torch/bf16",
         "bf16 max",
-        "bf16 mean"
+        "bf16 mean",
+        "load"
     );
     let exe = std::env::current_exe()?;
     let run = |args: &[&str]| -> Result<serde_json::Value, Error> {
@@ -80,22 +94,34 @@ fn main() -> Result<(), Error> {
         })
     };
     let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    // The faster of two results (a missing one loses).
+    let faster = |a: serde_json::Value, b: serde_json::Value| {
+        if num(&b, "time_s") < num(&a, "time_s") || a.is_null() {
+            b
+        } else {
+            a
+        }
+    };
+    let null = serde_json::Value::Null;
     for s in lengths {
         let secs = s.to_string();
-        let f = run(&["--one", model, &secs, "f32"])?;
-        let (b, d) = if bf16 {
-            (
-                run(&["--one", model, &secs, "bf16"])?,
-                run(&["--distance", model, &secs])?,
-            )
+        let (mut f, mut b, mut t) = (null.clone(), null.clone(), null.clone());
+        for _ in 0..rounds {
+            f = faster(f, run(&["--one", model, &secs, "f32"])?);
+            if bf16 {
+                b = faster(b, run(&["--one", model, &secs, "bf16"])?);
+            }
+            t = faster(t, torch(model, s, false).unwrap_or(null.clone()));
+        }
+        let d = if bf16 {
+            run(&["--distance", model, &secs])?
         } else {
-            (serde_json::Value::Null, serde_json::Value::Null)
+            null.clone()
         };
         let (rf, tf) = flops(&config, s);
-        let t = torch(model, s, false).unwrap_or(serde_json::Value::Null);
         let (ft, bt, tt) = (num(&f, "time_s"), num(&b, "time_s"), num(&t, "time_s"));
         println!(
-            "{:>5}s | {:>7.3}s {:>7.0} {:>8.0} | {:>7.3}s {:>8.0} | {:>7.3}s {:>7.0} {:>8.0} | {:>8.2}x {:>9.2}x | {:>9.2e} {:>9.2e}",
+            "{:>5}s | {:>7.3}s {:>7.0} {:>8.0} | {:>7.3}s {:>8.0} | {:>7.3}s {:>7.0} {:>8.0} | {:>8.2}x {:>9.2}x | {:>9.2e} {:>9.2e} | {:>5.2}s",
             s,
             ft,
             rf / ft / 1e9,
@@ -109,6 +135,7 @@ fn main() -> Result<(), Error> {
             tt / bt,
             num(&d, "max_abs"),
             num(&d, "mean_abs"),
+            num(&f, "load_s"),
         );
     }
     Ok(())
