@@ -471,8 +471,15 @@ fn block_f32(
         for r in rows.clone().step_by(MR) {
             let h = MR.min(rows.end - r);
             for p in panels.clone() {
-                let bp = &b[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
-                kernel_f32(&a[off..off + h * kc], bp, h, kc, &mut tile);
+                let panel = |p: usize| &b[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
+                // The first strip meets each panel straight from memory: it fetches the next one
+                // into L2 as it goes.
+                let next = if r == rows.start && p + 1 < panels.end {
+                    panel(p + 1)
+                } else {
+                    &[]
+                };
+                kernel_f32(&a[off..off + h * kc], panel(p), next, h, kc, &mut tile);
                 store_tile(&tile, h, r, p, n, out, rs, k0 == 0, last);
             }
             off += h * kc;
@@ -480,28 +487,33 @@ fn block_f32(
     }
 }
 
-/// `tile[i][j] = sum_p a[p * h + i] * b[p * NR + j]` for `i < h <= MR`.
-fn kernel_f32(a: &[f32], b: &[f32], h: usize, kc: usize, tile: &mut [f32; MR * NR]) {
+/// `tile[i][j] = sum_p a[p * h + i] * b[p * NR + j]` for `i < h <= MR`, prefetching `next` (empty,
+/// or a panel of the same extent as `b`) into L2.
+fn kernel_f32(a: &[f32], b: &[f32], next: &[f32], h: usize, kc: usize, tile: &mut [f32; MR * NR]) {
     assert!(a.len() >= h * kc && b.len() >= kc * NR && h <= MR);
+    assert!(next.is_empty() || next.len() >= kc * NR);
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: the caller packed f32 panels only after detecting AVX-512; the slices hold
         // the `h * kc` and `kc * NR` values the kernel reads (checked above).
         unsafe {
             let (a, b, t) = (a.as_ptr(), b.as_ptr(), tile.as_mut_ptr());
+            // Prefetching an address is harmless even where nothing is mapped; an empty `next`
+            // prefetches `b` itself, already on its way.
+            let nx = if next.is_empty() { b } else { next.as_ptr() };
             match h {
-                12 => avx512::kernel::<12>(a, b, kc, t),
-                11 => avx512::kernel::<11>(a, b, kc, t),
-                10 => avx512::kernel::<10>(a, b, kc, t),
-                9 => avx512::kernel::<9>(a, b, kc, t),
-                8 => avx512::kernel::<8>(a, b, kc, t),
-                7 => avx512::kernel::<7>(a, b, kc, t),
-                6 => avx512::kernel::<6>(a, b, kc, t),
-                5 => avx512::kernel::<5>(a, b, kc, t),
-                4 => avx512::kernel::<4>(a, b, kc, t),
-                3 => avx512::kernel::<3>(a, b, kc, t),
-                2 => avx512::kernel::<2>(a, b, kc, t),
-                _ => avx512::kernel::<1>(a, b, kc, t),
+                12 => avx512::kernel::<12>(a, b, nx, kc, t),
+                11 => avx512::kernel::<11>(a, b, nx, kc, t),
+                10 => avx512::kernel::<10>(a, b, nx, kc, t),
+                9 => avx512::kernel::<9>(a, b, nx, kc, t),
+                8 => avx512::kernel::<8>(a, b, nx, kc, t),
+                7 => avx512::kernel::<7>(a, b, nx, kc, t),
+                6 => avx512::kernel::<6>(a, b, nx, kc, t),
+                5 => avx512::kernel::<5>(a, b, nx, kc, t),
+                4 => avx512::kernel::<4>(a, b, nx, kc, t),
+                3 => avx512::kernel::<3>(a, b, nx, kc, t),
+                2 => avx512::kernel::<2>(a, b, nx, kc, t),
+                _ => avx512::kernel::<1>(a, b, nx, kc, t),
             }
         }
     }
@@ -562,11 +574,20 @@ mod avx512 {
 
     /// `R` rows of packed A times one `kc x NR` panel, into `tile` (row stride `NR`).
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn kernel<const R: usize>(a: *const f32, b: *const f32, kc: usize, tile: *mut f32) {
-        // SAFETY: the caller guarantees `a` holds `kc * R`, `b` `kc * NR` and `tile` `R * NR` values.
+    pub unsafe fn kernel<const R: usize>(
+        a: *const f32,
+        b: *const f32,
+        next: *const f32,
+        kc: usize,
+        tile: *mut f32,
+    ) {
+        // SAFETY: the caller guarantees `a` holds `kc * R`, `b` and `next` `kc * NR` and `tile`
+        // `R * NR` values.
         unsafe {
             let mut acc = [[_mm512_setzero_ps(); 2]; R];
             let step = |acc: &mut [[__m512; 2]; R], p: usize| {
+                _mm_prefetch::<_MM_HINT_T1>(next.add(p * NR) as *const i8);
+                _mm_prefetch::<_MM_HINT_T1>(next.add(p * NR + 16) as *const i8);
                 let b0 = _mm512_loadu_ps(b.add(p * NR));
                 let b1 = _mm512_loadu_ps(b.add(p * NR + 16));
                 for (r, acc) in acc.iter_mut().enumerate() {
