@@ -190,7 +190,7 @@ impl FeatureExtractor {
         let gelu = Epilogue::bias(None, Activation::Gelu);
         let c = self.convs.last().map_or(0, Conv::out_channels);
         let workers = rayon::current_num_threads();
-        let chunk = frames.div_ceil(4 * workers).clamp(1, CPU_CHUNK);
+        let chunk = frames.div_ceil(4 * workers).clamp(CPU_CHUNK_MIN, CPU_CHUNK);
         // Enough chunks to keep every thread busy: each runs single-threaded products.
         let inner = if frames.div_ceil(chunk) >= 2 * workers {
             Threads::One
@@ -251,6 +251,10 @@ const CONV_CHUNK: usize = 1000;
 /// Most output frames per chunk on the CPU kernels (1 s): layer 0's output, the largest, is then
 /// 6.6 MB, and layer 1's half of that.
 const CPU_CHUNK: usize = 48;
+/// Fewest output frames per chunk: below this the receptive fields' overlap (15 of every 64
+/// layer-0 frames for a 1-frame chunk) and the short products cost more than the cache saves, so a
+/// live stream's few new frames stay one chunk, its products on all threads.
+const CPU_CHUNK_MIN: usize = 12;
 /// Layer-0 frames per chunk of the statistics pass.
 const LAYER0_CHUNK: usize = 64_000;
 
