@@ -392,6 +392,7 @@ impl Conv {
         }
     }
 
+    /// Output channels (the weight's rows, known from its shape since loading).
     pub fn out_channels(&self) -> usize {
         self.wk.out_dim().unwrap_or(0)
     }

@@ -217,18 +217,11 @@ impl<'a> Epilogue<'a> {
         }
     }
 
-    /// Columns `from..` of the scale and bias: the epilogue of a block of columns.
-    fn columns(&self, from: usize) -> (&'a [f32], &'a [f32]) {
-        (
-            self.scale.map_or(&[][..], |s| &s[from..]),
-            self.bias.map_or(&[][..], |b| &b[from..]),
-        )
-    }
-
     /// Applies the epilogue to `row`, which holds columns `from..from + row.len()`.
     fn apply(&self, row: &mut [f32], from: usize) {
-        let (scale, bias) = self.columns(from);
         if self.scale.is_some() || self.bias.is_some() || self.act != Activation::None {
+            let scale = self.scale.map_or(&[][..], |s| &s[from..]);
+            let bias = self.bias.map_or(&[][..], |b| &b[from..]);
             epilogue_row(row, scale, bias, self.act);
         }
     }
