@@ -65,6 +65,9 @@ fn main() -> Result<(), Error> {
         torch_peak.map_or("n/a".into(), |p| format!("{p:.0} GFLOP/s"))
     );
     let bf16 = emoface_neural::amx_available();
+    if !bf16 {
+        println!("bf16 not run: this CPU has no Intel AMX");
+    }
     println!(
         "{:>6} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>9} {:>9} | {:>6}",
         "audio",
@@ -120,22 +123,24 @@ fn main() -> Result<(), Error> {
         };
         let (rf, tf) = flops(&config, s);
         let (ft, bt, tt) = (num(&f, "time_s"), num(&b, "time_s"), num(&t, "time_s"));
+        // A figure that was not measured (no AMX, no torch) shows as n/a.
+        let show = |v: f64, text: String| if v.is_finite() { text } else { "n/a".into() };
         println!(
-            "{:>5}s | {:>7.3}s {:>7.0} {:>8.0} | {:>7.3}s {:>8.0} | {:>7.3}s {:>7.0} {:>8.0} | {:>8.2}x {:>9.2}x | {:>9.2e} {:>9.2e} | {:>5.2}s",
+            "{:>5}s | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>9} {:>10} | {:>9} {:>9} | {:>6}",
             s,
-            ft,
-            rf / ft / 1e9,
-            num(&f, "peak_rss_mb"),
-            bt,
-            num(&b, "peak_rss_mb"),
-            tt,
-            tf / tt / 1e9,
-            num(&t, "peak_rss_mb"),
-            tt / ft,
-            tt / bt,
-            num(&d, "max_abs"),
-            num(&d, "mean_abs"),
-            num(&f, "load_s"),
+            show(ft, format!("{ft:.3}s")),
+            show(ft, format!("{:.0}", rf / ft / 1e9)),
+            show(ft, format!("{:.0}", num(&f, "peak_rss_mb"))),
+            show(bt, format!("{bt:.3}s")),
+            show(bt, format!("{:.0}", num(&b, "peak_rss_mb"))),
+            show(tt, format!("{tt:.3}s")),
+            show(tt, format!("{:.0}", tf / tt / 1e9)),
+            show(tt, format!("{:.0}", num(&t, "peak_rss_mb"))),
+            show(tt / ft, format!("{:.2}x", tt / ft)),
+            show(tt / bt, format!("{:.2}x", tt / bt)),
+            show(num(&d, "max_abs"), format!("{:.2e}", num(&d, "max_abs"))),
+            show(num(&d, "mean_abs"), format!("{:.2e}", num(&d, "mean_abs"))),
+            show(num(&f, "load_s"), format!("{:.2}s", num(&f, "load_s"))),
         );
     }
     Ok(())

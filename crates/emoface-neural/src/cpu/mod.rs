@@ -177,8 +177,9 @@ pub fn zeroed<T: Copy + Default>(n: usize) -> Vec<T> {
 /// Rows handed to one task by the row-wise kernels.
 const ROWS_PER_TASK: usize = 16;
 
-/// Compiles `$body` (an `#[inline(always)]` function) a second time with AVX-512 enabled, and
-/// defines `$name` to call that build when the CPU has it.
+/// Compiles `$body` (an `#[inline(always)]` function) again with AVX-512 and with AVX2 + FMA
+/// enabled, and defines `$name` to call the widest build the CPU runs. The bodies use no
+/// `mul_add`, so every build rounds alike.
 macro_rules! multiversion {
     ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
         $(#[$doc])*
@@ -189,6 +190,10 @@ macro_rules! multiversion {
                 unsafe fn avx512($($arg: $ty),*) {
                     $body($($arg),*)
                 }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
                 if std::is_x86_feature_detected!("avx512f")
                     && std::is_x86_feature_detected!("avx512bw")
                     && std::is_x86_feature_detected!("avx512dq")
@@ -196,6 +201,10 @@ macro_rules! multiversion {
                 {
                     // SAFETY: the features were detected just above.
                     return unsafe { avx512($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the features were detected just above.
+                    return unsafe { avx2($($arg),*) };
                 }
             }
             $body($($arg),*)

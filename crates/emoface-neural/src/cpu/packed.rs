@@ -1,16 +1,17 @@
 //! Products with a constant right-hand side packed once at load: the layers' weights.
 //!
-//! `C (m x n) = A (m x k) B (k x n)`. B is stored in panels of [`NR`] columns in the order the
+//! `C (m x n) = A (m x k) B (k x n)`. B is stored in panels of columns in the order the
 //! kernel reads it, so no product ever repacks a weight; A (the activations) is copied per block
 //! of rows into the kernel's order, which also makes any strided A (a conv's im2col view) cheap.
 //!
-//! - f32: an AVX-512 micro-kernel of 12 x 32 (24 accumulators), in `KC`-deep blocks: a strip of
-//!   12 rows of A stays in L1 while up to [`NC_PANELS`] panels of B stream past it from L2 (the
-//!   order of BLIS; the reverse order ran about 15% slower here). On small row counts (a 1 s clip is 60 frames) it runs about twice as fast as the
-//!   `gemm` crate, which packs B on every call.
+//! - f32: a micro-kernel of 12 x 32 on AVX-512 (24 accumulators) or 6 x 16 on AVX2 + FMA (12
+//!   accumulators), in `KC`-deep blocks: a strip of rows of A stays in L1 while up to
+//!   [`NC_PANELS`] panels of B stream past it from L2 (the order of BLIS; the reverse order ran
+//!   about 15% slower here). On small row counts (a 1 s clip is 60 frames) it runs about twice as
+//!   fast as the `gemm` crate, which packs B on every call.
 //! - bf16 (opt-in): Intel AMX tiles, 32 x 32 per kernel call in four accumulator tiles; A and B
 //!   rounded to bf16 (nearest even), sums in f32. AMX is enabled through Linux's `arch_prctl`.
-//! - Without AVX-512 B stays row-major and the product goes to the `gemm` crate.
+//! - Without either B stays row-major and the product goes to the `gemm` crate.
 //!
 //! An [`Epilogue`] (per-column scale and bias, then an activation) runs on each tile as its last
 //! block of depth is stored, while it is in L1: a layer's bias and GELU cost no pass of their own.
@@ -19,18 +20,18 @@ use rayon::prelude::*;
 
 use super::{Activation, MatMut, MatRef, Threads};
 
-/// Columns per panel.
-const NR: usize = 32;
-/// Rows per f32 micro-kernel call.
-const MR: usize = 12;
+/// Columns per bf16 panel: two AMX tiles of 16.
+const AMX_NR: usize = 32;
 /// Depth of an f32 block.
 const KC: usize = 256;
 /// Rows per task: f32 blocks of 8 micro-kernel strips, AMX blocks of 2 tile strips.
-const MC_F32: usize = 8 * MR;
+const F32_STRIPS: usize = 8;
 const MC_AMX: usize = 64;
-/// Most panels per task: a task's `KC`-deep slice of B (512 KB) stays in L2 while each strip of A
-/// (12 KB) stays in L1 and runs across it.
+/// Most panels per task: a task's `KC`-deep slice of B (512 KB on AVX-512, 256 KB on AVX2) stays
+/// in L2 while each strip of A (12 or 6 KB) stays in L1 and runs across it.
 const NC_PANELS: usize = 16;
+/// The largest f32 tile, `MR x NR`, of any kernel.
+const TILE: usize = 12 * 32;
 /// Depth of one AMX step (a tile row holds 32 bf16).
 const AMX_K: usize = 32;
 
@@ -44,6 +45,52 @@ pub enum Precision {
     Bf16,
 }
 
+/// An f32 micro-kernel: tiles of `mr x nr` on panels of `nr` columns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum F32Kernel {
+    Avx512,
+    /// BLIS's shape for Haswell and Zen: 12 accumulators and 2 panel loads in 16 registers.
+    Avx2,
+}
+
+impl F32Kernel {
+    /// The widest kernel this CPU runs.
+    fn detect() -> Option<Self> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Some(Self::Avx512);
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Some(Self::Avx2);
+            }
+        }
+        None
+    }
+
+    const fn mr(self) -> usize {
+        match self {
+            Self::Avx512 => 12,
+            Self::Avx2 => 6,
+        }
+    }
+
+    const fn nr(self) -> usize {
+        match self {
+            Self::Avx512 => 32,
+            Self::Avx2 => 16,
+        }
+    }
+}
+
+/// How a weight is stored: for the `gemm` crate, for an f32 kernel or for AMX.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Layout {
+    Plain,
+    F32(F32Kernel),
+    Bf16,
+}
+
 /// A weight matrix in the layout of the kernel that will read it.
 pub struct Packed {
     k: usize,
@@ -54,8 +101,8 @@ pub struct Packed {
 enum Data {
     /// Row-major `k x n`, for the `gemm` crate.
     Plain(Vec<f32>),
-    /// Panels of `k x NR`.
-    F32(Vec<f32>),
+    /// Panels of `k x kernel.nr()`.
+    F32(F32Kernel, Vec<f32>),
     /// Panels of `k / 32` steps, each two 16 x 16 tiles of bf16 pairs.
     Bf16(Vec<u16>),
 }
@@ -64,7 +111,8 @@ impl std::fmt::Debug for Packed {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let kind = match self.data {
             Data::Plain(_) => "plain",
-            Data::F32(_) => "f32",
+            Data::F32(F32Kernel::Avx512, _) => "f32, AVX-512",
+            Data::F32(F32Kernel::Avx2, _) => "f32, AVX2",
             Data::Bf16(_) => "bf16",
         };
         write!(f, "Packed({} x {}, {kind})", self.k, self.n)
@@ -72,18 +120,31 @@ impl std::fmt::Debug for Packed {
 }
 
 impl Packed {
-    /// Pack `b`. bf16 needs AMX; the error says what is missing.
+    /// Pack `b` for the fastest kernel of `precision` on this CPU. bf16 needs AMX; the error says
+    /// what is missing.
     pub fn new(b: MatRef<'_>, precision: Precision) -> Result<Self, String> {
+        static F32: std::sync::OnceLock<Option<F32Kernel>> = std::sync::OnceLock::new();
+        let layout = match precision {
+            Precision::Bf16 if amx_available() => Layout::Bf16,
+            Precision::Bf16 => {
+                return Err("bf16 needs Intel AMX (amx-bf16) with Linux's permission; \
+                            this CPU or kernel does not offer it"
+                    .into());
+            }
+            Precision::F32 => F32
+                .get_or_init(F32Kernel::detect)
+                .map_or(Layout::Plain, Layout::F32),
+        };
+        Ok(Self::with_layout(b, layout))
+    }
+
+    /// Pack `b` in `layout`, which the caller has checked this CPU runs.
+    fn with_layout(b: MatRef<'_>, layout: Layout) -> Self {
         let (k, n) = (b.rows, b.cols);
         let at = |i: usize, j: usize| b.data[i * b.rs + j * b.cs];
-        let panels = n.div_ceil(NR);
-        let data = match precision {
-            Precision::Bf16 => {
-                if !amx_available() {
-                    return Err("bf16 needs Intel AMX (amx-bf16) with Linux's permission; \
-                                this CPU or kernel does not offer it"
-                        .into());
-                }
+        let data = match layout {
+            Layout::Bf16 => {
+                let panels = n.div_ceil(AMX_NR);
                 let steps = k.div_ceil(AMX_K);
                 let mut d = super::zeroed(panels * steps * 2 * 512);
                 // Panel p, step q, half h: a 16 x 16 tile of pairs, pair (r, c) holding rows
@@ -95,27 +156,28 @@ impl Packed {
                     .for_each(|(p, panel)| {
                         for row in 0..k {
                             let (q, r, e) = (row / AMX_K, (row % AMX_K) / 2, row % 2);
-                            for col in p * NR..n.min((p + 1) * NR) {
-                                let (h, c) = ((col % NR) / 16, col % 16);
+                            for col in p * AMX_NR..n.min((p + 1) * AMX_NR) {
+                                let (h, c) = ((col % AMX_NR) / 16, col % 16);
                                 panel[(q * 2 + h) * 512 + r * 32 + c * 2 + e] = bf16(at(row, col));
                             }
                         }
                     });
                 Data::Bf16(d)
             }
-            Precision::F32 if avx512_available() => {
-                let mut d = super::zeroed(panels * k * NR);
-                d.par_chunks_mut(k * NR).enumerate().for_each(|(p, panel)| {
-                    let cols = NR.min(n - p * NR);
-                    for (kk, step) in panel.chunks_exact_mut(NR).enumerate() {
+            Layout::F32(kernel) => {
+                let nr = kernel.nr();
+                let mut d = super::zeroed(n.div_ceil(nr) * k * nr);
+                d.par_chunks_mut(k * nr).enumerate().for_each(|(p, panel)| {
+                    let cols = nr.min(n - p * nr);
+                    for (kk, step) in panel.chunks_exact_mut(nr).enumerate() {
                         for (j, v) in step[..cols].iter_mut().enumerate() {
-                            *v = at(kk, p * NR + j);
+                            *v = at(kk, p * nr + j);
                         }
                     }
                 });
-                Data::F32(d)
+                Data::F32(kernel, d)
             }
-            Precision::F32 => {
+            Layout::Plain => {
                 let mut d = super::zeroed(k * n);
                 for (i, row) in d.chunks_exact_mut(n.max(1)).enumerate().take(k) {
                     for (j, v) in row.iter_mut().enumerate() {
@@ -125,7 +187,7 @@ impl Packed {
                 Data::Plain(d)
             }
         };
-        Ok(Self { k, n, data })
+        Self { k, n, data }
     }
 
     pub fn n(&self) -> usize {
@@ -150,17 +212,6 @@ fn to_bf16_body(src: &[f32], dst: &mut [u16]) {
 super::multiversion!(
     fn to_bf16(src: &[f32], dst: &mut [u16]) => to_bf16_body
 );
-
-fn avx512_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
 
 /// AMX-BF16 on the CPU (CPUID leaf 7) and tile data granted by the kernel, checked once.
 pub fn amx_available() -> bool {
@@ -285,7 +336,7 @@ pub fn matmul_packed(
     if let Some(s) = epilogue.scale {
         assert_eq!(s.len(), n, "scale of {} for {n} columns", s.len());
     }
-    let mc = match rhs.data {
+    let (mc, nr) = match rhs.data {
         Data::Plain(ref b) => {
             let rs = dst.rs;
             let out = dst.data.as_mut_ptr();
@@ -297,10 +348,10 @@ pub fn matmul_packed(
             }
             return;
         }
-        Data::F32(_) => MC_F32,
-        Data::Bf16(_) => MC_AMX,
+        Data::F32(kernel, _) => (F32_STRIPS * kernel.mr(), kernel.nr()),
+        Data::Bf16(_) => (MC_AMX, AMX_NR),
     };
-    let panels = n.div_ceil(NR);
+    let panels = n.div_ceil(nr);
     let row_blocks = m.div_ceil(mc);
     let workers = match threads {
         Threads::All => rayon::current_num_threads(),
@@ -336,8 +387,8 @@ pub fn matmul_packed(
         };
         let panels = p0..(p0 + per).min(panels);
         match (a, &rhs.data) {
-            (APack::F32(a), Data::F32(b)) => {
-                block_f32(rows, panels, a, b, k, n, out, rs, &epilogue)
+            (APack::F32(a), &Data::F32(kernel, ref b)) => {
+                block_f32(kernel, rows, panels, a, b, k, n, out, rs, &epilogue)
             }
             (APack::Bf16(a), Data::Bf16(b)) => {
                 block_amx(rows, panels, a, b, k, n, out, rs, &epilogue)
@@ -353,8 +404,8 @@ pub fn matmul_packed(
 
 /// A block of rows of A in the order its kernel reads them.
 enum APack {
-    /// Per `KC` block of depth, strips of `MR` rows (the last one shorter), each strip `kc` steps
-    /// of its rows' values.
+    /// Per `KC` block of depth, strips of the kernel's rows (the last one shorter), each strip `kc`
+    /// steps of its rows' values.
     F32(Vec<f32>),
     /// Rows padded with zeros to whole 32-row tiles, each `k` rounded up to 32, in bf16.
     Bf16(Vec<u16>),
@@ -364,13 +415,14 @@ impl APack {
     fn new(lhs: MatRef<'_>, rows: std::ops::Range<usize>, k: usize, b: &Data) -> Self {
         let row = |r: usize| &lhs.data[r * lhs.rs..];
         match b {
-            Data::F32(_) => {
+            &Data::F32(kernel, _) => {
+                let mr = kernel.mr();
                 let mut a = vec![0f32; rows.len() * k];
                 let mut off = 0;
                 for k0 in (0..k).step_by(KC) {
                     let kc = KC.min(k - k0);
-                    for r in rows.clone().step_by(MR) {
-                        let h = MR.min(rows.end - r);
+                    for r in rows.clone().step_by(mr) {
+                        let h = mr.min(rows.end - r);
                         let strip = &mut a[off..off + h * kc];
                         for i in 0..h {
                             let src = row(r + i);
@@ -409,12 +461,13 @@ impl APack {
     }
 }
 
-/// Writes a `rows x NR` tile (row stride `NR`) into `C` at `(r, p * NR)`, keeping the columns
+/// Writes a `rows x nr` tile (row stride `nr`) into `C` at `(r, p * nr)`, keeping the columns
 /// below `n`; adds to what is there unless `overwrite`, then applies `last`, the epilogue, after
 /// the last block of depth.
 #[allow(clippy::too_many_arguments)]
 fn store_tile(
     tile: &[f32],
+    nr: usize,
     rows: usize,
     r: usize,
     p: usize,
@@ -424,12 +477,12 @@ fn store_tile(
     overwrite: bool,
     last: Option<&Epilogue<'_>>,
 ) {
-    let cols = NR.min(n - p * NR);
+    let cols = nr.min(n - p * nr);
     for i in 0..rows {
-        // SAFETY: row `r + i` < m and columns `p * NR .. p * NR + cols` <= n lie inside the output
+        // SAFETY: row `r + i` < m and columns `p * nr .. p * nr + cols` <= n lie inside the output
         // view, in this task's block, which no other task touches.
-        let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add((r + i) * rs + p * NR), cols) };
-        let src = &tile[i * NR..i * NR + cols];
+        let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add((r + i) * rs + p * nr), cols) };
+        let src = &tile[i * nr..i * nr + cols];
         if overwrite {
             dst.copy_from_slice(src);
         } else {
@@ -438,13 +491,14 @@ fn store_tile(
             }
         }
         if let Some(e) = last {
-            e.apply(dst, p * NR);
+            e.apply(dst, p * nr);
         }
     }
 }
 
 #[allow(clippy::too_many_arguments)]
 fn block_f32(
+    kernel: F32Kernel,
     rows: std::ops::Range<usize>,
     panels: std::ops::Range<usize>,
     a: &[f32],
@@ -455,16 +509,17 @@ fn block_f32(
     rs: usize,
     epilogue: &Epilogue<'_>,
 ) {
-    let mut tile = [0f32; MR * NR];
+    let (mr, nr) = (kernel.mr(), kernel.nr());
+    let mut tile = [0f32; TILE];
     for k0 in (0..k).step_by(KC) {
         let kc = KC.min(k - k0);
         let last = (k0 + kc == k).then_some(epilogue);
         let a = &a[rows.len() * k0..rows.len() * (k0 + kc)];
         let mut off = 0;
-        for r in rows.clone().step_by(MR) {
-            let h = MR.min(rows.end - r);
+        for r in rows.clone().step_by(mr) {
+            let h = mr.min(rows.end - r);
             for p in panels.clone() {
-                let panel = |p: usize| &b[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
+                let panel = |p: usize| &b[(p * k + k0) * nr..(p * k + k0 + kc) * nr];
                 // The first strip meets each panel straight from memory: it fetches the next one
                 // into L2 as it goes.
                 let next = if r == rows.start && p + 1 < panels.end {
@@ -472,46 +527,70 @@ fn block_f32(
                 } else {
                     &[]
                 };
-                kernel_f32(&a[off..off + h * kc], panel(p), next, h, kc, &mut tile);
-                store_tile(&tile, h, r, p, n, out, rs, k0 == 0, last);
+                kernel_f32(
+                    kernel,
+                    &a[off..off + h * kc],
+                    panel(p),
+                    next,
+                    h,
+                    kc,
+                    &mut tile,
+                );
+                store_tile(&tile, nr, h, r, p, n, out, rs, k0 == 0, last);
             }
             off += h * kc;
         }
     }
 }
 
-/// `tile[i][j] = sum_p a[p * h + i] * b[p * NR + j]` for `i < h <= MR`, prefetching `next` (empty,
-/// or a panel of the same extent as `b`) into L2.
-fn kernel_f32(a: &[f32], b: &[f32], next: &[f32], h: usize, kc: usize, tile: &mut [f32; MR * NR]) {
-    assert!(a.len() >= h * kc && b.len() >= kc * NR && h <= MR);
-    assert!(next.is_empty() || next.len() >= kc * NR);
+/// `tile[i][j] = sum_p a[p * h + i] * b[p * nr + j]` for `i < h <= mr` (row stride `nr`),
+/// prefetching `next` (empty, or a panel of the same extent as `b`) into L2.
+fn kernel_f32(
+    kernel: F32Kernel,
+    a: &[f32],
+    b: &[f32],
+    next: &[f32],
+    h: usize,
+    kc: usize,
+    tile: &mut [f32; TILE],
+) {
+    let nr = kernel.nr();
+    assert!(a.len() >= h * kc && b.len() >= kc * nr && (1..=kernel.mr()).contains(&h));
+    assert!(next.is_empty() || next.len() >= kc * nr);
     #[cfg(target_arch = "x86_64")]
     {
-        // SAFETY: the caller packed f32 panels only after detecting AVX-512; the slices hold
-        // the `h * kc` and `kc * NR` values the kernel reads (checked above).
+        // SAFETY: f32 panels for `kernel` are packed only after `F32Kernel::detect` found its
+        // features; the slices hold the `h * kc` and `kc * nr` values the kernel reads and the
+        // tile its `h * nr` (checked above).
         unsafe {
             let (a, b, t) = (a.as_ptr(), b.as_ptr(), tile.as_mut_ptr());
             // Prefetching an address is harmless even where nothing is mapped; an empty `next`
             // prefetches `b` itself, already on its way.
             let nx = if next.is_empty() { b } else { next.as_ptr() };
-            match h {
-                12 => avx512::kernel::<12>(a, b, nx, kc, t),
-                11 => avx512::kernel::<11>(a, b, nx, kc, t),
-                10 => avx512::kernel::<10>(a, b, nx, kc, t),
-                9 => avx512::kernel::<9>(a, b, nx, kc, t),
-                8 => avx512::kernel::<8>(a, b, nx, kc, t),
-                7 => avx512::kernel::<7>(a, b, nx, kc, t),
-                6 => avx512::kernel::<6>(a, b, nx, kc, t),
-                5 => avx512::kernel::<5>(a, b, nx, kc, t),
-                4 => avx512::kernel::<4>(a, b, nx, kc, t),
-                3 => avx512::kernel::<3>(a, b, nx, kc, t),
-                2 => avx512::kernel::<2>(a, b, nx, kc, t),
-                _ => avx512::kernel::<1>(a, b, nx, kc, t),
+            match (kernel, h) {
+                (F32Kernel::Avx512, 12) => avx512::kernel::<12>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 11) => avx512::kernel::<11>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 10) => avx512::kernel::<10>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 9) => avx512::kernel::<9>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 8) => avx512::kernel::<8>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 7) => avx512::kernel::<7>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 6) => avx512::kernel::<6>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 5) => avx512::kernel::<5>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 4) => avx512::kernel::<4>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 3) => avx512::kernel::<3>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 2) => avx512::kernel::<2>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, _) => avx512::kernel::<1>(a, b, nx, kc, t),
+                (F32Kernel::Avx2, 6) => avx2::kernel::<6>(a, b, nx, kc, t),
+                (F32Kernel::Avx2, 5) => avx2::kernel::<5>(a, b, nx, kc, t),
+                (F32Kernel::Avx2, 4) => avx2::kernel::<4>(a, b, nx, kc, t),
+                (F32Kernel::Avx2, 3) => avx2::kernel::<3>(a, b, nx, kc, t),
+                (F32Kernel::Avx2, 2) => avx2::kernel::<2>(a, b, nx, kc, t),
+                (F32Kernel::Avx2, _) => avx2::kernel::<1>(a, b, nx, kc, t),
             }
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    unreachable!("f32 panels are packed only with AVX-512");
+    unreachable!("f32 panels are packed only on x86-64");
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -530,7 +609,7 @@ fn block_amx(
     let kpad = steps * AMX_K;
     let strips = rows.len().div_ceil(32);
     assert!(a.len() >= strips * 32 * kpad);
-    let mut tile = [0f32; 32 * NR];
+    let mut tile = [0f32; 32 * AMX_NR];
     #[cfg(target_arch = "x86_64")]
     // SAFETY: bf16 panels exist only when `amx_available` granted the tiles; every tile load
     // reads inside `a` (strips x 32 rows x kpad, checked above) and inside the panel's `steps` x
@@ -548,9 +627,9 @@ fn block_amx(
                     steps,
                     tile.as_mut_ptr(),
                 );
-                // The tile is 32 rows of two 16-column halves side by side: row stride NR.
+                // The tile is 32 rows of two 16-column halves side by side: row stride AMX_NR.
                 let rows = 32.min(rows.end - r);
-                store_tile(&tile, rows, r, p, n, out, rs, true, Some(epilogue));
+                store_tile(&tile, AMX_NR, rows, r, p, n, out, rs, true, Some(epilogue));
             }
         }
         amx::release();
@@ -563,7 +642,7 @@ fn block_amx(
 mod avx512 {
     use std::arch::x86_64::*;
 
-    use super::NR;
+    const NR: usize = super::F32Kernel::Avx512.nr();
 
     /// `R` rows of packed A times one `kc x NR` panel, into `tile` (row stride `NR`).
     #[target_feature(enable = "avx512f")]
@@ -605,6 +684,56 @@ mod avx512 {
             for (r, acc) in acc.iter().enumerate() {
                 _mm512_storeu_ps(tile.add(r * NR), acc[0]);
                 _mm512_storeu_ps(tile.add(r * NR + 16), acc[1]);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    const NR: usize = super::F32Kernel::Avx2.nr();
+
+    /// `R` rows of packed A times one `kc x NR` panel, into `tile` (row stride `NR`).
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn kernel<const R: usize>(
+        a: *const f32,
+        b: *const f32,
+        next: *const f32,
+        kc: usize,
+        tile: *mut f32,
+    ) {
+        // SAFETY: the caller guarantees `a` holds `kc * R`, `b` and `next` `kc * NR` and `tile`
+        // `R * NR` values.
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); 2]; R];
+            let step = |acc: &mut [[__m256; 2]; R], p: usize| {
+                // One step of a panel is one cache line.
+                _mm_prefetch::<_MM_HINT_T1>(next.add(p * NR) as *const i8);
+                let b0 = _mm256_loadu_ps(b.add(p * NR));
+                let b1 = _mm256_loadu_ps(b.add(p * NR + 8));
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let av = _mm256_broadcast_ss(&*a.add(p * R + r));
+                    acc[0] = _mm256_fmadd_ps(av, b0, acc[0]);
+                    acc[1] = _mm256_fmadd_ps(av, b1, acc[1]);
+                }
+            };
+            let mut p = 0;
+            while p + 4 <= kc {
+                step(&mut acc, p);
+                step(&mut acc, p + 1);
+                step(&mut acc, p + 2);
+                step(&mut acc, p + 3);
+                p += 4;
+            }
+            while p < kc {
+                step(&mut acc, p);
+                p += 1;
+            }
+            for (r, acc) in acc.iter().enumerate() {
+                _mm256_storeu_ps(tile.add(r * NR), acc[0]);
+                _mm256_storeu_ps(tile.add(r * NR + 8), acc[1]);
             }
         }
     }
@@ -717,20 +846,14 @@ mod tests {
 
     /// `relative` bounds the error as a fraction of `sum |a b|`. The epilogue (scale 2 - j/n,
     /// bias j/n, then ReLU) checks that each column gets its own.
-    fn check(m: usize, n: usize, k: usize, precision: Precision, relative: f64) {
+    fn check(m: usize, n: usize, k: usize, layout: Layout, relative: f64) {
         let a: Vec<f32> = (0..m * k)
             .map(|i| ((i * 37 % 101) as f32) / 50.3 - 1.0)
             .collect();
         let b: Vec<f32> = (0..k * n)
             .map(|i| ((i * 53 % 97) as f32) / 48.7 - 1.0)
             .collect();
-        let packed = match Packed::new(MatRef::rows(&b, k, n), precision) {
-            Ok(p) => p,
-            Err(e) => {
-                eprintln!("skipped {precision:?}: {e}");
-                return;
-            }
-        };
+        let packed = Packed::with_layout(MatRef::rows(&b, k, n), layout);
         let (want, scale) = reference(&a, &b, m, n, k);
         let col_scale: Vec<f32> = (0..n).map(|j| 2.0 - j as f32 / n as f32).collect();
         let col_bias: Vec<f32> = (0..n).map(|j| j as f32 / n as f32).collect();
@@ -755,38 +878,66 @@ mod tests {
                 let err = (f64::from(c) - expected).abs();
                 assert!(
                     err <= 2.0 * relative * (s + 1.0),
-                    "{precision:?} {threads:?} {m}x{n}x{k} at {i}: {c} vs {expected}, error {err}"
+                    "{layout:?} {threads:?} {m}x{n}x{k} at {i}: {c} vs {expected}, error {err}"
                 );
             }
         }
     }
 
+    /// Every f32 layout this CPU runs: the `gemm` crate's always, then each kernel it has.
+    fn f32_layouts() -> Vec<Layout> {
+        let mut layouts = vec![Layout::Plain];
+        match F32Kernel::detect() {
+            Some(F32Kernel::Avx512) => {
+                layouts.push(Layout::F32(F32Kernel::Avx512));
+                layouts.push(Layout::F32(F32Kernel::Avx2));
+            }
+            Some(F32Kernel::Avx2) => layouts.push(Layout::F32(F32Kernel::Avx2)),
+            None => eprintln!("no f32 kernel on this CPU: only the gemm crate is checked"),
+        }
+        layouts
+    }
+
     #[test]
     fn f32_matches_f64_reference_on_ragged_sizes() {
-        for &(m, n, k) in &[
-            (1, 1, 1),
-            (13, 33, 7),
-            (60, 70, 300),
-            (97, 64, 513),
-            (200, 5, 40),
-            // More panels than one task takes.
-            (30, 600, 40),
-        ] {
-            check(
-                m,
-                n,
-                k,
-                Precision::F32,
-                4.0 * k as f64 * f64::from(f32::EPSILON),
-            );
+        for layout in f32_layouts() {
+            for &(m, n, k) in &[
+                (1, 1, 1),
+                (13, 33, 7),
+                (60, 70, 300),
+                (97, 64, 513),
+                (200, 5, 40),
+                // More panels than one task takes.
+                (30, 600, 40),
+            ] {
+                check(m, n, k, layout, 4.0 * k as f64 * f64::from(f32::EPSILON));
+            }
         }
     }
 
     #[test]
+    fn f32_layout_follows_the_cpu() {
+        let p = Packed::new(MatRef::rows(&[1.0; 6], 2, 3), Precision::F32).unwrap();
+        let want = F32Kernel::detect().map_or(Layout::Plain, Layout::F32);
+        let got = match p.data {
+            Data::Plain(_) => Layout::Plain,
+            Data::F32(kernel, _) => Layout::F32(kernel),
+            Data::Bf16(_) => Layout::Bf16,
+        };
+        assert_eq!(got, want);
+    }
+
+    #[test]
     fn bf16_is_within_bf16_rounding_of_f64_reference() {
+        if !amx_available() {
+            let e = Packed::new(MatRef::rows(&[1.0], 1, 1), Precision::Bf16).unwrap_err();
+            assert!(e.contains("AMX"), "{e}");
+            eprintln!("skipped: {e}");
+            return;
+        }
         // Each operand rounded to 8 significant bits: a product is off by at most 2^-8 of itself.
         for &(m, n, k) in &[(1, 1, 1), (13, 33, 7), (70, 70, 100), (33, 64, 65)] {
-            check(m, n, k, Precision::Bf16, 2f64.powi(-8) + 1e-5);
+            check(m, n, k, Layout::Bf16, 2f64.powi(-8) + 1e-5);
         }
     }
 }
