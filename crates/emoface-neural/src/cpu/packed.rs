@@ -1,20 +1,23 @@
 //! Products with a constant right-hand side packed once at load: the layers' weights.
 //!
 //! `C (m x n) = A (m x k) B (k x n)`. B is stored in panels of columns in the order the
-//! kernel reads it, so no product ever repacks a weight; A (the activations) is copied per block
-//! of rows into the kernel's order, which also makes any strided A (a conv's im2col view) cheap.
+//! kernel reads it, so no product ever repacks a weight. A (the activations) is read where it
+//! lies by the AVX2 kernel (any row stride: a conv's overlapping windows need no im2col copy) and
+//! copied per block of rows into the kernel's order for AVX-512 and AMX.
 //!
 //! - f32: a micro-kernel of 12 x 32 on AVX-512 (24 accumulators) or 6 x 16 on AVX2 + FMA (12
 //!   accumulators), in `KC`-deep blocks: a strip of rows of A stays in L1 while up to
 //!   [`NC_PANELS`] panels of B stream past it from L2 (the order of BLIS; the reverse order ran
 //!   about 15% slower here). On small row counts (a 1 s clip is 60 frames) it runs about twice as
-//!   fast as the `gemm` crate, which packs B on every call.
+//!   fast as the `gemm` crate, which packs B on every call. Whole tiles are summed straight
+//!   into `C`.
 //! - bf16 (opt-in): Intel AMX tiles, 32 x 32 per kernel call in four accumulator tiles; A and B
 //!   rounded to bf16 (nearest even), sums in f32. AMX is enabled through Linux's `arch_prctl`.
 //! - Without either B stays row-major and the product goes to the `gemm` crate.
 //!
-//! An [`Epilogue`] (per-column scale and bias, then an activation) runs on each tile as its last
-//! block of depth is stored, while it is in L1: a layer's bias and GELU cost no pass of their own.
+//! An [`Epilogue`] (per-column scale and bias, then an activation) runs on each strip of rows (or
+//! AMX tile) as its last block of depth is stored, while it is in L1: a layer's bias and GELU
+//! cost no pass of their own.
 
 use rayon::prelude::*;
 
@@ -54,6 +57,12 @@ enum F32Kernel {
 }
 
 impl F32Kernel {
+    /// Whether the kernel reads rows of A where they lie (any row stride, unit column stride),
+    /// with no packing: AVX2's 6 rows take 6 address registers. AVX-512's 12 take packed strips.
+    const fn reads_rows(self) -> bool {
+        matches!(self, Self::Avx2)
+    }
+
     /// The widest kernel this CPU runs.
     fn detect() -> Option<Self> {
         #[cfg(target_arch = "x86_64")]
@@ -387,8 +396,21 @@ pub fn matmul_packed(
         };
         let panels = p0..(p0 + per).min(panels);
         match (a, &rhs.data) {
-            (APack::F32(a), &Data::F32(kernel, ref b)) => {
-                block_f32(kernel, rows, panels, a, b, k, n, out, rs, &epilogue)
+            (APack::F32(a), &Data::F32(kernel, ref b)) => block_f32(
+                kernel,
+                rows,
+                panels,
+                Some(a),
+                lhs,
+                b,
+                k,
+                n,
+                out,
+                rs,
+                &epilogue,
+            ),
+            (APack::InPlace, &Data::F32(kernel, ref b)) => {
+                block_f32(kernel, rows, panels, None, lhs, b, k, n, out, rs, &epilogue)
             }
             (APack::Bf16(a), Data::Bf16(b)) => {
                 block_amx(rows, panels, a, b, k, n, out, rs, &epilogue)
@@ -409,34 +431,28 @@ enum APack {
     F32(Vec<f32>),
     /// Rows padded with zeros to whole 32-row tiles, each `k` rounded up to 32, in bf16.
     Bf16(Vec<u16>),
+    /// Nothing: the kernel reads A's rows where they are.
+    InPlace,
 }
 
 impl APack {
     fn new(lhs: MatRef<'_>, rows: std::ops::Range<usize>, k: usize, b: &Data) -> Self {
         let row = |r: usize| &lhs.data[r * lhs.rs..];
         match b {
+            // In place, a conv's overlapping windows are not copied `k / rs` times (128 for the
+            // positional conv: there about 1.5x faster); distinct rows run as fast either way.
+            &Data::F32(kernel, _) if kernel.reads_rows() && lhs.cs == 1 => APack::InPlace,
             &Data::F32(kernel, _) => {
                 let mr = kernel.mr();
-                let mut a = vec![0f32; rows.len() * k];
-                let mut off = 0;
+                let at = |i: usize, p: usize| lhs.data[i * lhs.rs + p * lhs.cs];
+                // Written in order, so the buffer needs no zeroing first.
+                let mut a = Vec::with_capacity(rows.len() * k);
                 for k0 in (0..k).step_by(KC) {
-                    let kc = KC.min(k - k0);
                     for r in rows.clone().step_by(mr) {
-                        let h = mr.min(rows.end - r);
-                        let strip = &mut a[off..off + h * kc];
-                        for i in 0..h {
-                            let src = row(r + i);
-                            if lhs.cs == 1 {
-                                for (step, &v) in strip.chunks_exact_mut(h).zip(&src[k0..k0 + kc]) {
-                                    step[i] = v;
-                                }
-                            } else {
-                                for (p, step) in strip.chunks_exact_mut(h).enumerate() {
-                                    step[i] = src[(k0 + p) * lhs.cs];
-                                }
-                            }
+                        let strip = r..(r + mr).min(rows.end);
+                        for p in k0..(k0 + KC).min(k) {
+                            a.extend(strip.clone().map(|i| at(i, p)));
                         }
-                        off += h * kc;
                     }
                 }
                 APack::F32(a)
@@ -496,12 +512,17 @@ fn store_tile(
     }
 }
 
+/// One task's block of `C`: `rows` x the columns of `panels`, over all of `k`, A from `packed`
+/// (its [`APack::F32`]) or else from `lhs` in place. Whole tiles go straight into `C`; a last,
+/// narrower panel goes through a tile. The epilogue runs on each strip of rows once its last
+/// block of depth is stored, while the strip is in L1.
 #[allow(clippy::too_many_arguments)]
 fn block_f32(
     kernel: F32Kernel,
     rows: std::ops::Range<usize>,
     panels: std::ops::Range<usize>,
-    a: &[f32],
+    packed: Option<&[f32]>,
+    lhs: MatRef<'_>,
     b: &[f32],
     k: usize,
     n: usize,
@@ -510,14 +531,26 @@ fn block_f32(
     epilogue: &Epilogue<'_>,
 ) {
     let (mr, nr) = (kernel.mr(), kernel.nr());
+    let cols = panels.start * nr..n.min(panels.end * nr);
     let mut tile = [0f32; TILE];
     for k0 in (0..k).step_by(KC) {
         let kc = KC.min(k - k0);
-        let last = (k0 + kc == k).then_some(epilogue);
-        let a = &a[rows.len() * k0..rows.len() * (k0 + kc)];
-        let mut off = 0;
+        let mut off = rows.len() * k0;
         for r in rows.clone().step_by(mr) {
             let h = mr.min(rows.end - r);
+            // This strip's rows of A, and the strides of its rows and its depth.
+            let a = match packed {
+                Some(a) => A {
+                    data: &a[off..off + h * kc],
+                    rs: 1,
+                    cs: h,
+                },
+                None => A {
+                    data: &lhs.data[r * lhs.rs + k0..],
+                    rs: lhs.rs,
+                    cs: 1,
+                },
+            };
             for p in panels.clone() {
                 let panel = |p: usize| &b[(p * k + k0) * nr..(p * k + k0 + kc) * nr];
                 // The first strip meets each panel straight from memory: it fetches the next one
@@ -527,65 +560,118 @@ fn block_f32(
                 } else {
                     &[]
                 };
-                kernel_f32(
-                    kernel,
-                    &a[off..off + h * kc],
-                    panel(p),
-                    next,
-                    h,
-                    kc,
-                    &mut tile,
-                );
-                store_tile(&tile, nr, h, r, p, n, out, rs, k0 == 0, last);
+                if (p + 1) * nr <= n {
+                    // SAFETY: rows `r .. r + h` < m and columns `p * nr ..` `(p + 1) * nr` <= n
+                    // lie inside the output view, in this task's block, which no other task
+                    // touches.
+                    unsafe {
+                        kernel_f32(
+                            kernel,
+                            a,
+                            panel(p),
+                            next,
+                            h,
+                            kc,
+                            out.0.add(r * rs + p * nr),
+                            rs,
+                            k0 > 0,
+                        );
+                    }
+                } else {
+                    // SAFETY: the tile holds `h x nr` values at row stride `nr`.
+                    unsafe {
+                        kernel_f32(
+                            kernel,
+                            a,
+                            panel(p),
+                            next,
+                            h,
+                            kc,
+                            tile.as_mut_ptr(),
+                            nr,
+                            false,
+                        );
+                    }
+                    store_tile(&tile, nr, h, r, p, n, out, rs, k0 == 0, None);
+                }
+            }
+            if k0 + kc == k {
+                for i in r..r + h {
+                    // SAFETY: row `i` of this task's block, which the kernels above have finished.
+                    let row = unsafe {
+                        std::slice::from_raw_parts_mut(out.0.add(i * rs + cols.start), cols.len())
+                    };
+                    epilogue.apply(row, cols.start);
+                }
             }
             off += h * kc;
         }
     }
 }
 
-/// `tile[i][j] = sum_p a[p * h + i] * b[p * nr + j]` for `i < h <= mr` (row stride `nr`),
-/// prefetching `next` (empty, or a panel of the same extent as `b`) into L2.
-fn kernel_f32(
+/// A strip of A for the kernel: value `(i, p)` at `data[i * rs + p * cs]`.
+#[derive(Clone, Copy)]
+struct A<'a> {
+    data: &'a [f32],
+    rs: usize,
+    cs: usize,
+}
+
+/// `c[i][j] (+)= sum_p a(i, p) * b[p * nr + j]` for `i < h <= mr`, `j < nr` (row stride `ldc`),
+/// added to what `c` holds if `accumulate`; prefetches `next` (empty, or a panel of the same
+/// extent as `b`) into L2. AVX-512 reads only packed strips (`rs == 1`, `cs == h`).
+///
+/// # Safety
+/// `c` must be valid for writes (and reads, if `accumulate`) of `h` rows of `nr` values at row
+/// stride `ldc`, and no one else may access them meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn kernel_f32(
     kernel: F32Kernel,
-    a: &[f32],
+    a: A<'_>,
     b: &[f32],
     next: &[f32],
     h: usize,
     kc: usize,
-    tile: &mut [f32; TILE],
+    c: *mut f32,
+    ldc: usize,
+    accumulate: bool,
 ) {
     let nr = kernel.nr();
-    assert!(a.len() >= h * kc && b.len() >= kc * nr && (1..=kernel.mr()).contains(&h));
+    assert!(kc > 0 && b.len() >= kc * nr && (1..=kernel.mr()).contains(&h));
+    assert!(a.data.len() > (h - 1) * a.rs + (kc - 1) * a.cs);
+    assert!(kernel.reads_rows() || (a.rs == 1 && a.cs == h));
     assert!(next.is_empty() || next.len() >= kc * nr);
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: f32 panels for `kernel` are packed only after `F32Kernel::detect` found its
-        // features; the slices hold the `h * kc` and `kc * nr` values the kernel reads and the
-        // tile its `h * nr` (checked above).
+        // features; the slices hold the values of A and the `kc * nr` of B the kernel reads
+        // (checked above) and the caller vouches for `c`.
         unsafe {
-            let (a, b, t) = (a.as_ptr(), b.as_ptr(), tile.as_mut_ptr());
+            let (rs, cs) = (a.rs, a.cs);
+            let (a, b) = (a.data.as_ptr(), b.as_ptr());
             // Prefetching an address is harmless even where nothing is mapped; an empty `next`
             // prefetches `b` itself, already on its way.
             let nx = if next.is_empty() { b } else { next.as_ptr() };
+            let acc = accumulate;
             match (kernel, h) {
-                (F32Kernel::Avx512, 12) => avx512::kernel::<12>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 11) => avx512::kernel::<11>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 10) => avx512::kernel::<10>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 9) => avx512::kernel::<9>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 8) => avx512::kernel::<8>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 7) => avx512::kernel::<7>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 6) => avx512::kernel::<6>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 5) => avx512::kernel::<5>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 4) => avx512::kernel::<4>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 3) => avx512::kernel::<3>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, 2) => avx512::kernel::<2>(a, b, nx, kc, t),
-                (F32Kernel::Avx512, _) => avx512::kernel::<1>(a, b, nx, kc, t),
-                (F32Kernel::Avx2, 6) => avx2::kernel::<6>(a, b, nx, kc, t),
-                (F32Kernel::Avx2, 5) => avx2::kernel::<5>(a, b, nx, kc, t),
-                (F32Kernel::Avx2, 4) => avx2::kernel::<4>(a, b, nx, kc, t),
-                (F32Kernel::Avx2, 3) => avx2::kernel::<3>(a, b, nx, kc, t),
-                (F32Kernel::Avx2, 2) => avx2::kernel::<2>(a, b, nx, kc, t),
-                (F32Kernel::Avx2, _) => avx2::kernel::<1>(a, b, nx, kc, t),
+                (F32Kernel::Avx512, 12) => avx512::kernel::<12>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 11) => avx512::kernel::<11>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 10) => avx512::kernel::<10>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 9) => avx512::kernel::<9>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 8) => avx512::kernel::<8>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 7) => avx512::kernel::<7>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 6) => avx512::kernel::<6>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 5) => avx512::kernel::<5>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 4) => avx512::kernel::<4>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 3) => avx512::kernel::<3>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, 2) => avx512::kernel::<2>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx512, _) => avx512::kernel::<1>(a, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx2, 6) => avx2::kernel::<6>(a, rs, cs, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx2, 5) => avx2::kernel::<5>(a, rs, cs, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx2, 4) => avx2::kernel::<4>(a, rs, cs, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx2, 3) => avx2::kernel::<3>(a, rs, cs, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx2, 2) => avx2::kernel::<2>(a, rs, cs, b, nx, kc, c, ldc, acc),
+                (F32Kernel::Avx2, _) => avx2::kernel::<1>(a, rs, cs, b, nx, kc, c, ldc, acc),
             }
         }
     }
@@ -638,23 +724,43 @@ fn block_amx(
     unreachable!("bf16 panels are packed only with AMX");
 }
 
+/// `step(p)` for `p < kc`, unrolled by four: about 8% faster here than the plain loop.
+#[inline(always)]
+fn steps(kc: usize, mut step: impl FnMut(usize)) {
+    let mut p = 0;
+    while p + 4 <= kc {
+        step(p);
+        step(p + 1);
+        step(p + 2);
+        step(p + 3);
+        p += 4;
+    }
+    while p < kc {
+        step(p);
+        p += 1;
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
 
     const NR: usize = super::F32Kernel::Avx512.nr();
 
-    /// `R` rows of packed A times one `kc x NR` panel, into `tile` (row stride `NR`).
+    /// `R` rows of packed A times one `kc x NR` panel, into (or, if `accumulate`, added to) `c`
+    /// at row stride `ldc`.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn kernel<const R: usize>(
         a: *const f32,
         b: *const f32,
         next: *const f32,
         kc: usize,
-        tile: *mut f32,
+        c: *mut f32,
+        ldc: usize,
+        accumulate: bool,
     ) {
-        // SAFETY: the caller guarantees `a` holds `kc * R`, `b` and `next` `kc * NR` and `tile`
-        // `R * NR` values.
+        // SAFETY: the caller guarantees `a` holds `kc * R`, `b` and `next` `kc * NR` values and
+        // `c` `R` rows of `NR` at stride `ldc`.
         unsafe {
             let mut acc = [[_mm512_setzero_ps(); 2]; R];
             let step = |acc: &mut [[__m512; 2]; R], p: usize| {
@@ -668,22 +774,15 @@ mod avx512 {
                     acc[1] = _mm512_fmadd_ps(av, b1, acc[1]);
                 }
             };
-            // Unrolled by four: about 8% faster here than the plain loop.
-            let mut p = 0;
-            while p + 4 <= kc {
-                step(&mut acc, p);
-                step(&mut acc, p + 1);
-                step(&mut acc, p + 2);
-                step(&mut acc, p + 3);
-                p += 4;
-            }
-            while p < kc {
-                step(&mut acc, p);
-                p += 1;
-            }
-            for (r, acc) in acc.iter().enumerate() {
-                _mm512_storeu_ps(tile.add(r * NR), acc[0]);
-                _mm512_storeu_ps(tile.add(r * NR + 16), acc[1]);
+            super::steps(kc, |p| step(&mut acc, p));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let row = c.add(r * ldc);
+                if accumulate {
+                    acc[0] = _mm512_add_ps(_mm512_loadu_ps(row), acc[0]);
+                    acc[1] = _mm512_add_ps(_mm512_loadu_ps(row.add(16)), acc[1]);
+                }
+                _mm512_storeu_ps(row, acc[0]);
+                _mm512_storeu_ps(row.add(16), acc[1]);
             }
         }
     }
@@ -695,17 +794,23 @@ mod avx2 {
 
     const NR: usize = super::F32Kernel::Avx2.nr();
 
-    /// `R` rows of packed A times one `kc x NR` panel, into `tile` (row stride `NR`).
+    /// `R` rows of A (value `(i, p)` at `a[i * rs + p * cs]`) times one `kc x NR` panel, into
+    /// (or, if `accumulate`, added to) `c` at row stride `ldc`.
+    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn kernel<const R: usize>(
         a: *const f32,
+        rs: usize,
+        cs: usize,
         b: *const f32,
         next: *const f32,
         kc: usize,
-        tile: *mut f32,
+        c: *mut f32,
+        ldc: usize,
+        accumulate: bool,
     ) {
-        // SAFETY: the caller guarantees `a` holds `kc * R`, `b` and `next` `kc * NR` and `tile`
-        // `R * NR` values.
+        // SAFETY: the caller guarantees `a` holds the `R x kc` values at those strides, `b` and
+        // `next` `kc * NR` values and `c` `R` rows of `NR` at stride `ldc`.
         unsafe {
             let mut acc = [[_mm256_setzero_ps(); 2]; R];
             let step = |acc: &mut [[__m256; 2]; R], p: usize| {
@@ -714,26 +819,20 @@ mod avx2 {
                 let b0 = _mm256_loadu_ps(b.add(p * NR));
                 let b1 = _mm256_loadu_ps(b.add(p * NR + 8));
                 for (r, acc) in acc.iter_mut().enumerate() {
-                    let av = _mm256_broadcast_ss(&*a.add(p * R + r));
+                    let av = _mm256_broadcast_ss(&*a.add(r * rs + p * cs));
                     acc[0] = _mm256_fmadd_ps(av, b0, acc[0]);
                     acc[1] = _mm256_fmadd_ps(av, b1, acc[1]);
                 }
             };
-            let mut p = 0;
-            while p + 4 <= kc {
-                step(&mut acc, p);
-                step(&mut acc, p + 1);
-                step(&mut acc, p + 2);
-                step(&mut acc, p + 3);
-                p += 4;
-            }
-            while p < kc {
-                step(&mut acc, p);
-                p += 1;
-            }
-            for (r, acc) in acc.iter().enumerate() {
-                _mm256_storeu_ps(tile.add(r * NR), acc[0]);
-                _mm256_storeu_ps(tile.add(r * NR + 8), acc[1]);
+            super::steps(kc, |p| step(&mut acc, p));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let row = c.add(r * ldc);
+                if accumulate {
+                    acc[0] = _mm256_add_ps(_mm256_loadu_ps(row), acc[0]);
+                    acc[1] = _mm256_add_ps(_mm256_loadu_ps(row.add(8)), acc[1]);
+                }
+                _mm256_storeu_ps(row, acc[0]);
+                _mm256_storeu_ps(row.add(8), acc[1]);
             }
         }
     }
@@ -862,23 +961,38 @@ mod tests {
             bias: Some(&col_bias),
             act: Activation::Relu,
         };
-        for threads in [Threads::All, Threads::One] {
+        // A three ways: its rows, its rows with a gap after each (as a conv's overlapping
+        // windows are read), and the transpose of a column-major copy (read through APack).
+        let gap = 3;
+        let mut gapped = vec![f32::NAN; m * (k + gap)];
+        for (dst, src) in gapped
+            .chunks_exact_mut(k + gap)
+            .zip(a.chunks_exact(k.max(1)))
+        {
+            dst[..k].copy_from_slice(src);
+        }
+        let columns: Vec<f32> = (0..m * k).map(|i| a[(i % m) * k + i / m]).collect();
+        let views = [
+            MatRef::rows(&a, m, k),
+            MatRef::new(&gapped, m, k, k + gap, 1),
+            MatRef::new(&columns, k, m, m, 1).t(),
+        ];
+        for (lhs, threads) in views
+            .into_iter()
+            .flat_map(|v| [(v, Threads::All), (v, Threads::One)])
+        {
             // Garbage in the output checks that nothing is added to what was there.
             let mut c = vec![f32::NAN; m * n];
-            matmul_packed(
-                MatMut::rows(&mut c, m, n),
-                MatRef::rows(&a, m, k),
-                &packed,
-                epilogue,
-                threads,
-            );
+            matmul_packed(MatMut::rows(&mut c, m, n), lhs, &packed, epilogue, threads);
             for (i, ((&c, &w), &s)) in c.iter().zip(&want).zip(&scale).enumerate() {
                 let j = i % n;
                 let expected = (w * f64::from(col_scale[j]) + f64::from(col_bias[j])).max(0.0);
                 let err = (f64::from(c) - expected).abs();
                 assert!(
                     err <= 2.0 * relative * (s + 1.0),
-                    "{layout:?} {threads:?} {m}x{n}x{k} at {i}: {c} vs {expected}, error {err}"
+                    "{layout:?} {threads:?} A strides {} x {} {m}x{n}x{k} at {i}: {c} vs {expected}, error {err}",
+                    lhs.rs,
+                    lhs.cs
                 );
             }
         }
