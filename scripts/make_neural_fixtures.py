@@ -93,6 +93,21 @@ def tiny(seed, hidden, layers, inter, d_model, a2r_layers, ffn, emo_dim):
     return randomize(model, seed).eval()
 
 
+def storage_layouts(state):
+    """The same values in the layouts torch may store: every matrix column-major (the transpose of
+    a transpose), every vector at an offset inside a larger storage, and one vector in f64."""
+    out = {}
+    for k, v in state.items():
+        if v.dim() == 2:
+            out[k] = v.t().contiguous().t()
+        elif v.dim() == 1:
+            out[k] = torch.cat([torch.zeros(3, dtype=v.dtype), v])[3:]
+        else:
+            out[k] = v
+    out["in_fn.bias"] = state["in_fn.bias"].double()
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--base", help="write a base-size model and its outputs to this directory")
@@ -106,6 +121,7 @@ def main():
     # Model A: 2 heads in wav2vec 2.0 and in Audio2Rig, newer weight-norm layout, both forms.
     a = tiny(1, hidden=128, layers=1, inter=64, d_model=128, a2r_layers=1, ffn=64, emo_dim=16)
     torch.save(a.state_dict(), os.path.join(OUT, "tiny_a.pth"))
+    torch.save(storage_layouts(a.state_dict()), os.path.join(OUT, "tiny_a_views.pth"))
     run_cases(a, "tiny_a", ["reference", "intended"])
     # Model B: 1 head, 2 layers in each encoder, older weight_g/weight_v layout, reference form.
     b = tiny(2, hidden=64, layers=2, inter=64, d_model=64, a2r_layers=2, ffn=32, emo_dim=8)

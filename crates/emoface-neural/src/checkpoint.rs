@@ -1,7 +1,7 @@
 //! Reading and writing checkpoints.
 //!
-//! - Reference `.pth`: the torch zip format, read by candle's pickle reader (an interpreter that
-//!   builds objects and executes nothing). A state_dict nested under one key (`{"model": ...}`) is
+//! - Reference `.pth`: the torch zip format, its pickle read by candle's interpreter (which
+//!   builds objects and executes nothing), its data copied out of the memory-mapped file. A state_dict nested under one key (`{"model": ...}`) is
 //!   found and reported, because candle would otherwise read it as zero tensors.
 //! - The positional conv's weight norm in either layout: `weight_g`/`weight_v` (older transformers)
 //!   or `parametrizations.weight.original0/1` (newer). [`Weights`] folds both into `weight`.
@@ -305,10 +305,7 @@ fn looks_like_safetensors(bytes: &[u8]) -> bool {
 }
 
 fn load_pth(path: &Path) -> Result<Weights, NeuralError> {
-    let read = |key: Option<&str>| {
-        candle_core::pickle::read_all_with_key(path, key)
-            .map_err(|e| bad(path, format!("cannot read the torch file: {e}")))
-    };
+    let read = |key: Option<&str>| pth_tensors(path, key);
     let mut tensors = read(None)?;
     let mut nested_key = None;
     if tensors.is_empty() {
@@ -328,11 +325,80 @@ fn load_pth(path: &Path) -> Result<Weights, NeuralError> {
         }
         nested_key = Some(key.to_string());
     }
-    Weights::from_tensors(
-        tensors.into_iter().collect(),
-        Source::Pth { nested_key },
-        None,
-    )
+    Weights::from_tensors(tensors, Source::Pth { nested_key }, None)
+}
+
+/// The tensors of a torch zip (under `key`, if given). The pickle is read by candle (it builds
+/// objects and executes nothing); the data is copied out of the memory-mapped file in parallel,
+/// for the f32 tensors that lie contiguously in an uncompressed entry (all that `torch.save`
+/// writes). Any other goes through candle's reader, which reopens the zip for each tensor.
+fn pth_tensors(path: &Path, key: Option<&str>) -> Result<HashMap<String, Tensor>, NeuralError> {
+    let unreadable =
+        |e: &dyn std::fmt::Display| bad(path, format!("cannot read the torch file: {e}"));
+    let infos =
+        candle_core::pickle::read_pth_tensor_info(path, false, key).map_err(|e| unreadable(&e))?;
+    let file = std::fs::File::open(path).map_err(|source| NeuralError::Io {
+        path: path.into(),
+        source,
+    })?;
+    // SAFETY: the file is mapped read-only; a checkpoint changed on disk while it is mapped is the
+    // usual mmap caveat, which every checkpoint loader shares.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| unreadable(&e))?;
+    let mut zip =
+        zip::ZipArchive::new(std::io::Cursor::new(&map[..])).map_err(|e| unreadable(&e))?;
+    // Each storage's bytes in the file, where it is stored uncompressed.
+    let mut storages: HashMap<&str, Option<std::ops::Range<usize>>> = HashMap::new();
+    for info in &infos {
+        if !storages.contains_key(info.path.as_str()) {
+            let entry = zip.by_name(&info.path).map_err(|e| {
+                bad(
+                    path,
+                    format!("tensor {}: storage {}: {e}", info.name, info.path),
+                )
+            })?;
+            let range = entry
+                .data_start()
+                .filter(|_| entry.compression() == zip::CompressionMethod::Stored)
+                .map(|start| start as usize..(start + entry.size()) as usize);
+            storages.insert(&info.path, range);
+        }
+    }
+    let mapped = |info: &candle_core::pickle::TensorInfo| {
+        let storage = storages[info.path.as_str()].clone()?;
+        (info.dtype == DType::F32 && info.layout.is_contiguous()).then_some(())?;
+        // candle gives the layout's start in bytes.
+        let start = storage.start + info.layout.start_offset();
+        let end = start + info.layout.shape().elem_count() * 4;
+        Some(
+            map.get(start..end.min(storage.end))
+                .filter(|b| b.len() == end - start),
+        )
+    };
+    let fallback = if infos.iter().any(|i| mapped(i).is_none()) {
+        Some(candle_core::pickle::PthTensors::new(path, key).map_err(|e| unreadable(&e))?)
+    } else {
+        None
+    };
+    infos
+        .par_iter()
+        .map(|info| {
+            let named = |e: &dyn std::fmt::Display| bad(path, format!("tensor {}: {e}", info.name));
+            let t = match (mapped(info), &fallback) {
+                (Some(Some(bytes)), _) => {
+                    f32_tensor(bytes, info.layout.dims()).map_err(|e| named(&e))?
+                }
+                (Some(None), _) => {
+                    return Err(named(&"its data runs past the end of its storage"));
+                }
+                (None, Some(pth)) => pth
+                    .get(&info.name)
+                    .map_err(|e| named(&e))?
+                    .ok_or_else(|| named(&"listed but not readable"))?,
+                (None, None) => unreachable!("the fallback reader exists when a tensor needs it"),
+            };
+            Ok((info.name.clone(), t))
+        })
+        .collect()
 }
 
 /// A truncated zip has no central directory: say so, instead of a zip library's message.
@@ -395,9 +461,10 @@ fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
         .tensors()
         .into_par_iter()
         .map(|(name, view)| {
-            let t = match f32_tensor(&view) {
-                Some(t) => t,
-                None => st.load(&name, &Device::Cpu),
+            let t = if view.dtype() == safetensors::Dtype::F32 {
+                f32_tensor(view.data(), view.shape())
+            } else {
+                st.load(&name, &Device::Cpu)
             }
             .map_err(|e| bad(path, format!("tensor {name}: {e}")))?;
             Ok((name, t))
@@ -415,18 +482,14 @@ fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
     Weights::from_tensors(tensors, Source::Safetensors, config)
 }
 
-/// An f32 tensor copied out of the mapped file into a buffer of [`cpu::zeroed`] (huge pages for
-/// large ones; candle's own copy faults in every 4 KB page); `None` for other types.
-fn f32_tensor(view: &safetensors::tensor::TensorView<'_>) -> Option<candle_core::Result<Tensor>> {
-    if view.dtype() != safetensors::Dtype::F32 {
-        return None;
-    }
-    let bytes = view.data();
+/// An f32 tensor of `shape` copied out of a mapped file's little-endian `bytes` into a buffer of
+/// [`cpu::zeroed`] (huge pages for large ones; candle's own copy faults in every 4 KB page).
+fn f32_tensor(bytes: &[u8], shape: &[usize]) -> candle_core::Result<Tensor> {
     let mut values: Vec<f32> = cpu::zeroed(bytes.len() / 4);
     for (v, b) in values.iter_mut().zip(bytes.chunks_exact(4)) {
         *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
     }
-    Some(Tensor::from_vec(values, view.shape(), &Device::Cpu))
+    Tensor::from_vec(values, shape, &Device::Cpu)
 }
 
 /// The `__metadata__` of a safetensors header (8-byte little-endian length, then JSON).

@@ -81,6 +81,14 @@ fn reference_form_newer_weight_norm_layout() {
     check(&model, "tiny_a_outputs.safetensors", Form::Reference);
 }
 
+/// Column-major matrices, vectors at an offset in a larger storage and an f64 vector: read as
+/// torch stores them, they give the same outputs.
+#[test]
+fn torch_storage_layouts_read_as_stored() {
+    let model = EmoFace::load(&fixture("tiny_a_views.pth")).unwrap();
+    check(&model, "tiny_a_outputs.safetensors", Form::Reference);
+}
+
 #[test]
 fn reference_form_older_weight_norm_layout() {
     let w = checkpoint::load(&fixture("tiny_b.pth")).unwrap();

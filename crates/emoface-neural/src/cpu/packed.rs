@@ -178,9 +178,16 @@ impl Packed {
                 let mut d = super::zeroed(n.div_ceil(nr) * k * nr);
                 d.par_chunks_mut(k * nr).enumerate().for_each(|(p, panel)| {
                     let cols = nr.min(n - p * nr);
-                    for (kk, step) in panel.chunks_exact_mut(nr).enumerate() {
-                        for (j, v) in step[..cols].iter_mut().enumerate() {
-                            *v = at(kk, p * nr + j);
+                    // A layer's weight is B transposed (`rs == 1`): each column of the panel is
+                    // a row of the weight. Blocks of 16 steps read each of those rows a cache
+                    // line at a time while the block being written stays in L1.
+                    const STEPS: usize = 16;
+                    for (kb, block) in panel.chunks_mut(STEPS * nr).enumerate() {
+                        let k0 = kb * STEPS;
+                        for j in 0..cols {
+                            for (q, step) in block.chunks_exact_mut(nr).enumerate() {
+                                step[j] = at(k0 + q, p * nr + j);
+                            }
                         }
                     }
                 });
