@@ -63,18 +63,28 @@ impl F32Kernel {
         matches!(self, Self::Avx2)
     }
 
-    /// The widest kernel this CPU runs.
-    fn detect() -> Option<Self> {
+    /// Whether this CPU runs the kernel.
+    fn available(self) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx512f") {
-                return Some(Self::Avx512);
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                return Some(Self::Avx2);
+            match self {
+                Self::Avx512 => std::is_x86_feature_detected!("avx512f"),
+                Self::Avx2 => {
+                    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+                }
             }
         }
-        None
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    /// The widest kernel this CPU runs.
+    fn detect() -> Option<Self> {
+        [Self::Avx512, Self::Avx2]
+            .into_iter()
+            .find(|k| k.available())
     }
 
     const fn mr(self) -> usize {
@@ -147,8 +157,13 @@ impl Packed {
         Ok(Self::with_layout(b, layout))
     }
 
-    /// Pack `b` in `layout`, which the caller has checked this CPU runs.
+    /// Pack `b` in `layout`, which this CPU must run: the kernels rely on it.
     fn with_layout(b: MatRef<'_>, layout: Layout) -> Self {
+        match layout {
+            Layout::F32(kernel) => assert!(kernel.available(), "{kernel:?} on a CPU without it"),
+            Layout::Bf16 => assert!(amx_available(), "AMX on a CPU without it"),
+            Layout::Plain => {}
+        }
         let (k, n) = (b.rows, b.cols);
         let at = |i: usize, j: usize| b.data[i * b.rs + j * b.cs];
         let data = match layout {
@@ -650,8 +665,8 @@ unsafe fn kernel_f32(
     assert!(next.is_empty() || next.len() >= kc * nr);
     #[cfg(target_arch = "x86_64")]
     {
-        // SAFETY: f32 panels for `kernel` are packed only after `F32Kernel::detect` found its
-        // features; the slices hold the values of A and the `kc * nr` of B the kernel reads
+        // SAFETY: f32 panels for `kernel` are packed only where it is available (asserted in
+        // `Packed::with_layout`); the slices hold the values of A and the `kc * nr` of B the kernel reads
         // (checked above) and the caller vouches for `c`.
         unsafe {
             let (rs, cs) = (a.rs, a.cs);
@@ -1007,16 +1022,18 @@ mod tests {
 
     /// Every f32 layout this CPU runs: the `gemm` crate's always, then each kernel it has.
     fn f32_layouts() -> Vec<Layout> {
-        let mut layouts = vec![Layout::Plain];
-        match F32Kernel::detect() {
-            Some(F32Kernel::Avx512) => {
-                layouts.push(Layout::F32(F32Kernel::Avx512));
-                layouts.push(Layout::F32(F32Kernel::Avx2));
-            }
-            Some(F32Kernel::Avx2) => layouts.push(Layout::F32(F32Kernel::Avx2)),
-            None => eprintln!("no f32 kernel on this CPU: only the gemm crate is checked"),
+        let kernels = [F32Kernel::Avx512, F32Kernel::Avx2];
+        for k in kernels.iter().filter(|k| !k.available()) {
+            eprintln!("{k:?} is not on this CPU: not checked");
         }
-        layouts
+        std::iter::once(Layout::Plain)
+            .chain(
+                kernels
+                    .into_iter()
+                    .filter(|k| k.available())
+                    .map(Layout::F32),
+            )
+            .collect()
     }
 
     #[test]
