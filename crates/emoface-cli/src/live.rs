@@ -24,7 +24,8 @@ pub struct StreamModelArgs {
     /// weights-free engine.
     #[arg(long, value_name = "MODEL")]
     model: Option<PathBuf>,
-    /// Arithmetic of the weight products; only bf16 (Intel AMX) keeps up live on 2 cores.
+    /// Arithmetic of the weight products. On 2 cores f32 keeps up at its default hop; bf16
+    /// (Intel AMX) is about twice as fast, enough for shorter hops.
     #[arg(long, requires = "model", value_enum, default_value_t = PrecisionArg::F32)]
     precision: PrecisionArg,
     /// Seconds of audio in each window of the neural stream [default: 1].
