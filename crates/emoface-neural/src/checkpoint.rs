@@ -365,7 +365,9 @@ fn pth_tensors(path: &Path, key: Option<&str>) -> Result<HashMap<String, Tensor>
     }
     let mapped = |info: &candle_core::pickle::TensorInfo| {
         let storage = storages[info.path.as_str()].clone()?;
-        (info.dtype == DType::F32 && info.layout.is_contiguous()).then_some(())?;
+        if info.dtype != DType::F32 || !info.layout.is_contiguous() {
+            return None;
+        }
         // candle gives the layout's start in bytes.
         let start = storage.start + info.layout.start_offset();
         let end = start + info.layout.shape().elem_count() * 4;
