@@ -125,7 +125,7 @@ pub fn convert(args: ConvertArgs) -> Result<()> {
             FormArg::Intended => Form::Intended,
         };
     }
-    checkpoint::save_safetensors(&weights.tensors(), &config, &args.output)?;
+    checkpoint::save_safetensors(&weights.tensors()?, &config, &args.output)?;
     eprintln!(
         "wrote {} ({} form, {} parameters)",
         args.output.display(),

@@ -15,14 +15,15 @@
 use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::ops::Range;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor};
 use rayon::prelude::*;
 
 use crate::NeuralError;
 use crate::config::{EmoFaceConfig, METADATA_CONFIG, Wav2Vec2Config};
-use crate::cpu;
 
 /// Keys under which training scripts commonly nest a state_dict.
 const NESTED_KEYS: [&str; 5] = ["state_dict", "model", "model_state_dict", "module", "net"];
@@ -34,14 +35,44 @@ pub enum Source {
     Safetensors,
 }
 
-/// A checkpoint read into memory: f32 tensors by name, plus the config it records (if any).
+/// A checkpoint's f32 tensors by name, plus the config it records (if any).
 pub struct Weights {
-    tensors: HashMap<String, Tensor>,
+    tensors: HashMap<String, Stored>,
     used: RefCell<BTreeSet<String>>,
     pub source: Source,
     pub config: Option<EmoFaceConfig>,
     /// True when the positional conv came in the `weight_g`/`weight_v` layout.
     pub legacy_weight_norm: bool,
+}
+
+/// A tensor as a checkpoint holds it.
+enum Stored {
+    Tensor(Tensor),
+    /// Little-endian f32 values lying in a memory-mapped file, copied out when the model asks for
+    /// them. The model packs each copy and drops it before asking for the next, so the copies
+    /// reuse memory: faulting in fresh pages for a whole second copy of the checkpoint cost more
+    /// than the copying itself.
+    Mapped {
+        map: Arc<memmap2::Mmap>,
+        bytes: Range<usize>,
+        dims: Vec<usize>,
+    },
+}
+
+impl Stored {
+    fn dims(&self) -> &[usize] {
+        match self {
+            Stored::Tensor(t) => t.dims(),
+            Stored::Mapped { dims, .. } => dims,
+        }
+    }
+
+    fn tensor(&self) -> candle_core::Result<Tensor> {
+        match self {
+            Stored::Tensor(t) => Ok(t.clone()),
+            Stored::Mapped { map, bytes, dims } => f32_tensor(&map[bytes.clone()], dims),
+        }
+    }
 }
 
 impl Weights {
@@ -51,18 +82,26 @@ impl Weights {
         source: Source,
         config: Option<EmoFaceConfig>,
     ) -> Result<Self, NeuralError> {
-        let legacy_weight_norm = tensors.keys().any(|k| k.ends_with(".weight_g"));
-        let mut tensors = tensors
+        let tensors = tensors
             .into_iter()
-            .map(|(k, t)| {
-                let t = if t.dtype() == DType::F32 {
-                    t
-                } else {
-                    t.to_dtype(DType::F32)?
-                };
-                Ok((k, t))
-            })
-            .collect::<Result<HashMap<_, _>, NeuralError>>()?;
+            .map(|(k, t)| (k, Stored::Tensor(t)))
+            .collect();
+        Self::from_stored(tensors, source, config)
+    }
+
+    fn from_stored(
+        mut tensors: HashMap<String, Stored>,
+        source: Source,
+        config: Option<EmoFaceConfig>,
+    ) -> Result<Self, NeuralError> {
+        let legacy_weight_norm = tensors.keys().any(|k| k.ends_with(".weight_g"));
+        for t in tensors.values_mut() {
+            if let Stored::Tensor(x) = t
+                && x.dtype() != DType::F32
+            {
+                *t = Stored::Tensor(x.to_dtype(DType::F32)?);
+            }
+        }
         fold_weight_norm(&mut tensors)?;
         Ok(Self {
             tensors,
@@ -76,13 +115,13 @@ impl Weights {
     /// The shape of a tensor, if present.
     pub fn shape(&self, name: &str) -> Option<&[usize]> {
         // The config rule looks at the stored layouts too, before they are folded.
-        self.tensors.get(name).map(|t| t.dims()).or_else(|| {
+        self.tensors.get(name).map(Stored::dims).or_else(|| {
             let folded = name
                 .strip_suffix(".weight_v")
                 .or_else(|| name.strip_suffix(".parametrizations.weight.original1"))?;
             self.tensors
                 .get(&format!("{folded}.weight"))
-                .map(|t| t.dims())
+                .map(Stored::dims)
         })
     }
 
@@ -107,14 +146,16 @@ impl Weights {
             });
         }
         self.used.borrow_mut().insert(name.to_string());
-        Ok(t.clone())
+        Ok(t.tensor()?)
     }
 
     /// A tensor that may be absent, of the given rank.
-    pub fn get_optional(&self, name: &str) -> Option<Tensor> {
-        let t = self.tensors.get(name)?;
+    pub fn get_optional(&self, name: &str) -> Result<Option<Tensor>, NeuralError> {
+        let Some(t) = self.tensors.get(name) else {
+            return Ok(None);
+        };
         self.used.borrow_mut().insert(name.to_string());
-        Some(t.clone())
+        Ok(Some(t.tensor()?))
     }
 
     /// Fails naming the tensors nothing asked for.
@@ -149,13 +190,21 @@ impl Weights {
         self.tensors
             .iter()
             .filter(|(k, _)| k.as_str() != "pos_encoder.pe")
-            .map(|(_, t)| t.elem_count())
+            .map(|(_, t)| t.dims().iter().product::<usize>())
             .sum()
     }
 
-    /// All tensors by name (weight-norm pairs folded), sorted.
-    pub fn tensors(&self) -> BTreeMap<&str, &Tensor> {
-        self.tensors.iter().map(|(k, t)| (k.as_str(), t)).collect()
+    /// The tensors' names.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.tensors.keys().map(String::as_str)
+    }
+
+    /// All tensors by name (weight-norm pairs folded), sorted; mapped ones copied into memory.
+    pub fn tensors(&self) -> Result<BTreeMap<&str, Tensor>, NeuralError> {
+        self.tensors
+            .iter()
+            .map(|(k, t)| Ok((k.as_str(), t.tensor()?)))
+            .collect()
     }
 
     /// Drop a prefix from every name and the tensors outside it (`wav2vec2.` of a CTC model).
@@ -207,7 +256,7 @@ impl Scope<'_> {
 
 /// `w = g * v / ||v||`, the norm over dims 0 and 1: weight norm with `dim=2`, as wav2vec 2.0's
 /// positional conv uses it. Both stored layouts become one `<module>.weight`.
-fn fold_weight_norm(tensors: &mut HashMap<String, Tensor>) -> Result<(), NeuralError> {
+fn fold_weight_norm(tensors: &mut HashMap<String, Stored>) -> Result<(), NeuralError> {
     let pairs: Vec<(String, String, String)> = tensors
         .keys()
         .filter_map(|k| {
@@ -246,15 +295,52 @@ fn fold_weight_norm(tensors: &mut HashMap<String, Tensor>) -> Result<(), NeuralE
                 found: g.dims().to_vec(),
             });
         }
-        // The norm in f64: closer to the exact value than torch's f32 sum, and well within 1e-7.
-        let v64 = v.to_dtype(DType::F64)?;
-        let norm = v64.sqr()?.sum_keepdim(0)?.sum_keepdim(1)?.sqrt()?;
-        let w = v64
-            .broadcast_div(&norm)?
-            .broadcast_mul(&g.to_dtype(DType::F64)?)?;
-        tensors.insert(format!("{module}.weight"), w.to_dtype(DType::F32)?);
+        let (v, g) = (v.tensor()?, g.tensor()?);
+        let w = if v.track_op() || g.track_op() {
+            weight_norm_differentiable(&v, &g)?
+        } else {
+            weight_norm(&v, &g)?
+        };
+        tensors.insert(format!("{module}.weight"), Stored::Tensor(w));
     }
     Ok(())
+}
+
+/// `g * v / ||v||` on candle's ops, so that gradients reach `g` and `v` in training. The norm in
+/// f64: closer to the exact value than torch's f32 sum, and well within 1e-7.
+fn weight_norm_differentiable(v: &Tensor, g: &Tensor) -> candle_core::Result<Tensor> {
+    let v64 = v.to_dtype(DType::F64)?;
+    let norm = v64.sqr()?.sum_keepdim(0)?.sum_keepdim(1)?.sqrt()?;
+    v64.broadcast_div(&norm)?
+        .broadcast_mul(&g.to_dtype(DType::F64)?)?
+        .to_dtype(DType::F32)
+}
+
+/// [`weight_norm_differentiable`] for loading, the same sums in plain loops: candle's f64 ops
+/// took a seventh of a second on the base model's positional conv.
+fn weight_norm(v: &Tensor, g: &Tensor) -> candle_core::Result<Tensor> {
+    let k = v.dim(2)?;
+    let v_values = v.flatten_all()?.to_vec1::<f32>()?;
+    let mut sq = vec![0f64; k];
+    for row in v_values.chunks_exact(k) {
+        for (s, &x) in sq.iter_mut().zip(row) {
+            *s += f64::from(x) * f64::from(x);
+        }
+    }
+    let scale: Vec<f64> = sq
+        .iter()
+        .zip(g.flatten_all()?.to_vec1::<f32>()?)
+        .map(|(s, g)| f64::from(g) / s.sqrt())
+        .collect();
+    let w: Vec<f32> = v_values
+        .chunks_exact(k)
+        .flat_map(|row| {
+            row.iter()
+                .zip(&scale)
+                .map(|(&x, s)| (f64::from(x) * s) as f32)
+        })
+        .collect();
+    Tensor::from_vec(w, v.dims(), v.device())
 }
 
 /// Read an EmoFace checkpoint: `.safetensors` by its header, anything else as a torch zip.
@@ -325,14 +411,14 @@ fn load_pth(path: &Path) -> Result<Weights, NeuralError> {
         }
         nested_key = Some(key.to_string());
     }
-    Weights::from_tensors(tensors, Source::Pth { nested_key }, None)
+    Weights::from_stored(tensors, Source::Pth { nested_key }, None)
 }
 
 /// The tensors of a torch zip (under `key`, if given). The pickle is read by candle (it builds
-/// objects and executes nothing); the data is copied out of the memory-mapped file in parallel,
-/// for the f32 tensors that lie contiguously in an uncompressed entry (all that `torch.save`
-/// writes). Any other goes through candle's reader, which reopens the zip for each tensor.
-fn pth_tensors(path: &Path, key: Option<&str>) -> Result<HashMap<String, Tensor>, NeuralError> {
+/// objects and executes nothing); the f32 tensors that lie contiguously in an uncompressed entry
+/// (all that `torch.save` writes) stay in the memory-mapped file until asked for. Any other is
+/// read now by candle's reader, which reopens the zip for each tensor.
+fn pth_tensors(path: &Path, key: Option<&str>) -> Result<HashMap<String, Stored>, NeuralError> {
     let unreadable =
         |e: &dyn std::fmt::Display| bad(path, format!("cannot read the torch file: {e}"));
     let infos =
@@ -343,7 +429,7 @@ fn pth_tensors(path: &Path, key: Option<&str>) -> Result<HashMap<String, Tensor>
     })?;
     // SAFETY: the file is mapped read-only; a checkpoint changed on disk while it is mapped is the
     // usual mmap caveat, which every checkpoint loader shares.
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| unreadable(&e))?;
+    let map = Arc::new(unsafe { memmap2::Mmap::map(&file) }.map_err(|e| unreadable(&e))?);
     let mut zip =
         zip::ZipArchive::new(std::io::Cursor::new(&map[..])).map_err(|e| unreadable(&e))?;
     // Each storage's bytes in the file, where it is stored uncompressed.
@@ -371,10 +457,7 @@ fn pth_tensors(path: &Path, key: Option<&str>) -> Result<HashMap<String, Tensor>
         // candle gives the layout's start in bytes.
         let start = storage.start + info.layout.start_offset();
         let end = start + info.layout.shape().elem_count() * 4;
-        Some(
-            map.get(start..end.min(storage.end))
-                .filter(|b| b.len() == end - start),
-        )
+        Some((end <= storage.end && end <= map.len()).then_some(start..end))
     };
     let fallback = if infos.iter().any(|i| mapped(i).is_none()) {
         Some(candle_core::pickle::PthTensors::new(path, key).map_err(|e| unreadable(&e))?)
@@ -382,20 +465,23 @@ fn pth_tensors(path: &Path, key: Option<&str>) -> Result<HashMap<String, Tensor>
         None
     };
     infos
-        .par_iter()
+        .iter()
         .map(|info| {
             let named = |e: &dyn std::fmt::Display| bad(path, format!("tensor {}: {e}", info.name));
             let t = match (mapped(info), &fallback) {
-                (Some(Some(bytes)), _) => {
-                    f32_tensor(bytes, info.layout.dims()).map_err(|e| named(&e))?
-                }
+                (Some(Some(bytes)), _) => Stored::Mapped {
+                    map: map.clone(),
+                    bytes,
+                    dims: info.layout.dims().to_vec(),
+                },
                 (Some(None), _) => {
                     return Err(named(&"its data runs past the end of its storage"));
                 }
-                (None, Some(pth)) => pth
-                    .get(&info.name)
-                    .map_err(|e| named(&e))?
-                    .ok_or_else(|| named(&"listed but not readable"))?,
+                (None, Some(pth)) => Stored::Tensor(
+                    pth.get(&info.name)
+                        .map_err(|e| named(&e))?
+                        .ok_or_else(|| named(&"listed but not readable"))?,
+                ),
                 (None, None) => unreachable!("the fallback reader exists when a tensor needs it"),
             };
             Ok((info.name.clone(), t))
@@ -455,20 +541,33 @@ fn top_level_keys(path: &Path) -> Result<Vec<String>, NeuralError> {
 
 fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
     let metadata = safetensors_metadata(path)?;
+    let invalid = |e: &dyn std::fmt::Display| bad(path, format!("invalid safetensors file: {e}"));
+    let file = std::fs::File::open(path).map_err(|source| NeuralError::Io {
+        path: path.into(),
+        source,
+    })?;
     // SAFETY: the file is mapped read-only; a checkpoint changed on disk while it is mapped is the
     // usual mmap caveat, which every safetensors loader shares.
-    let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(path) }
-        .map_err(|e| bad(path, format!("invalid safetensors file: {e}")))?;
+    let map = Arc::new(unsafe { memmap2::Mmap::map(&file) }.map_err(|e| invalid(&e))?);
+    let st = safetensors::SafeTensors::deserialize(&map).map_err(|e| invalid(&e))?;
     let tensors = st
         .tensors()
-        .into_par_iter()
+        .into_iter()
         .map(|(name, view)| {
             let t = if view.dtype() == safetensors::Dtype::F32 {
-                f32_tensor(view.data(), view.shape())
+                let start = view.data().as_ptr() as usize - map.as_ptr() as usize;
+                Stored::Mapped {
+                    map: map.clone(),
+                    bytes: start..start + view.data().len(),
+                    dims: view.shape().to_vec(),
+                }
             } else {
-                st.load(&name, &Device::Cpu)
-            }
-            .map_err(|e| bad(path, format!("tensor {name}: {e}")))?;
+                use candle_core::safetensors::Load;
+                Stored::Tensor(
+                    view.load(&Device::Cpu)
+                        .map_err(|e| bad(path, format!("tensor {name}: {e}")))?,
+                )
+            };
             Ok((name, t))
         })
         .collect::<Result<HashMap<_, _>, NeuralError>>()?;
@@ -481,16 +580,18 @@ fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
         })?),
         None => None,
     };
-    Weights::from_tensors(tensors, Source::Safetensors, config)
+    Weights::from_stored(tensors, Source::Safetensors, config)
 }
 
-/// An f32 tensor of `shape` copied out of a mapped file's little-endian `bytes` into a buffer of
-/// [`cpu::zeroed`] (huge pages for large ones; candle's own copy faults in every 4 KB page).
+/// An f32 tensor of `shape` copied out of a mapped file's little-endian `bytes`, on all threads:
+/// the copy is mostly the file's page faults, which then run side by side. (This measured faster
+/// than zeroing a buffer and copying slices into it, and than one `memcpy`.)
 fn f32_tensor(bytes: &[u8], shape: &[usize]) -> candle_core::Result<Tensor> {
-    let mut values: Vec<f32> = cpu::zeroed(bytes.len() / 4);
-    for (v, b) in values.iter_mut().zip(bytes.chunks_exact(4)) {
-        *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-    }
+    let mut values = Vec::new();
+    bytes
+        .par_chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect_into_vec(&mut values);
     Tensor::from_vec(values, shape, &Device::Cpu)
 }
 
@@ -528,7 +629,7 @@ fn safetensors_metadata(path: &Path) -> Result<HashMap<String, String>, NeuralEr
 
 /// Write tensors with `config` in the metadata, so that the file says its form and sizes.
 pub fn save_safetensors(
-    tensors: &BTreeMap<&str, &Tensor>,
+    tensors: &BTreeMap<&str, Tensor>,
     config: &EmoFaceConfig,
     path: &Path,
 ) -> Result<(), NeuralError> {
@@ -671,5 +772,41 @@ pub fn resolve_hub(model: &str, cache_root: Option<&Path>) -> Result<PathBuf, Ne
         Ok(dir)
     } else {
         Err(bad(&dir, "hub cache snapshot missing"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Loading folds the weight norm in loops, training on candle's ops: the same weight.
+    #[test]
+    fn both_weight_norm_folds_agree() {
+        let (o, i, k) = (6, 4, 5);
+        let v: Vec<f32> = (0..o * i * k)
+            .map(|x| ((x * 37 % 23) as f32 - 11.0) / 7.0)
+            .collect();
+        let g: Vec<f32> = (0..k).map(|x| 0.5 + x as f32).collect();
+        let v = Tensor::from_vec(v, (o, i, k), &Device::Cpu).unwrap();
+        let g = Tensor::from_vec(g, (1, 1, k), &Device::Cpu).unwrap();
+        let loops = weight_norm(&v, &g).unwrap().flatten_all().unwrap();
+        let ops = weight_norm_differentiable(&v, &g)
+            .unwrap()
+            .flatten_all()
+            .unwrap();
+        for (a, b) in loops
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .zip(ops.to_vec1::<f32>().unwrap())
+        {
+            assert!((a - b).abs() <= f32::EPSILON * b.abs(), "{a} vs {b}");
+        }
+        // Each of the k columns has the norm g.
+        let w = weight_norm(&v, &g).unwrap().to_dtype(DType::F64).unwrap();
+        let norms = w.sqr().unwrap().sum((0, 1)).unwrap().sqrt().unwrap();
+        for (n, g) in norms.to_vec1::<f64>().unwrap().iter().zip(0..k) {
+            assert!((n - (0.5 + g as f64)).abs() < 1e-6, "column {g}: norm {n}");
+        }
     }
 }

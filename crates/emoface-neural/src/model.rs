@@ -70,7 +70,7 @@ impl EmoFace {
         let h = c.audio.hidden_size;
         let d = c.d_model;
         let audio_encoder = Wav2Vec2::load(&root.pp("audio_encoder"), &c.audio, precision)?;
-        let pe = w.get_optional("pos_encoder.pe");
+        let pe = w.get_optional("pos_encoder.pe")?;
         if let Some(t) = &pe {
             let dims = t.dims();
             if !(dims.len() == 3 && dims[0] >= 1 && dims[1] == 1 && dims[2] == d) {

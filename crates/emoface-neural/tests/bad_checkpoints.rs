@@ -135,7 +135,7 @@ fn bad_metadata_config() {
     let mut config = EmoFace::from_weights(&w).unwrap().config().clone();
     config.d_model = 96;
     let path = dir.path().join("m.safetensors");
-    checkpoint::save_safetensors(&w.tensors(), &config, &path).unwrap();
+    checkpoint::save_safetensors(&w.tensors().unwrap(), &config, &path).unwrap();
     let e = error_of(&path);
     assert!(e.contains("has shape") && e.contains("expected"), "{e}");
 }

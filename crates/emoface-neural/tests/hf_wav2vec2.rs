@@ -91,7 +91,7 @@ fn check(name: &str, weights: &Weights, config: &Wav2Vec2Config) -> (f32, f32) {
     };
     // SpecAugment's mask vector is a training-only parameter; nothing else may be left over (a CTC
     // model's head must have been dropped with the `wav2vec2.` prefix).
-    assert!(weights.get_optional("masked_spec_embed").is_some());
+    assert!(weights.get_optional("masked_spec_embed").unwrap().is_some());
     if let Err(e) = weights.finish() {
         panic!("{name}: {e}");
     }
@@ -144,8 +144,7 @@ fn pytorch_bin_directory_matches_pytorch() {
 fn ctc_model_loads_its_encoder() {
     let (w, c) = load_ok(path_str(&fixture("ctc")), None);
     assert!(
-        w.tensors()
-            .keys()
+        w.names()
             .all(|k| !k.starts_with("wav2vec2.") && !k.starts_with("lm_head")),
         "prefix stripped and head dropped"
     );

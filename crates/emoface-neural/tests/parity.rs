@@ -106,7 +106,7 @@ fn intended_form_from_safetensors_metadata() {
     config.form = Form::Intended;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("intended.safetensors");
-    checkpoint::save_safetensors(&w.tensors(), &config, &path).unwrap();
+    checkpoint::save_safetensors(&w.tensors().unwrap(), &config, &path).unwrap();
     let loaded = checkpoint::load(&path).unwrap();
     assert_eq!(loaded.source, Source::Safetensors);
     let model = EmoFace::from_weights(&loaded).unwrap();
@@ -125,7 +125,7 @@ fn safetensors_round_trip_keeps_the_reference_outputs() {
         let config = EmoFace::from_weights(&w).unwrap().config().clone();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.safetensors");
-        checkpoint::save_safetensors(&w.tensors(), &config, &path).unwrap();
+        checkpoint::save_safetensors(&w.tensors().unwrap(), &config, &path).unwrap();
         let model = EmoFace::load(&path).unwrap();
         check(&model, outputs, Form::Reference);
     }
@@ -163,8 +163,9 @@ fn differentiable_path_matches_and_reaches_every_parameter() {
     let reference = EmoFace::from_weights(&w).unwrap().config().clone();
     let vars: HashMap<String, Var> = w
         .tensors()
+        .unwrap()
         .into_iter()
-        .map(|(k, t)| (k.to_string(), Var::from_tensor(t).unwrap()))
+        .map(|(k, t)| (k.to_string(), Var::from_tensor(&t).unwrap()))
         .collect();
     let tensors = vars
         .iter()

@@ -224,9 +224,10 @@ fn a_training_build_regularises_and_trains_the_mask_vector() {
         let mut vars = Vec::new();
         let map = w
             .tensors()
+            .unwrap()
             .into_iter()
             .map(|(k, t)| {
-                let v = candle_core::Var::from_tensor(t).unwrap();
+                let v = candle_core::Var::from_tensor(&t).unwrap();
                 vars.push((k.to_string(), v.clone()));
                 (k.to_string(), v.as_tensor().clone())
             })

@@ -194,10 +194,10 @@ impl Params {
             )));
         }
         let mut seen = std::collections::BTreeSet::new();
-        for (key, t) in weights.tensors() {
+        for (key, t) in weights.tensors()? {
             let name = format!("audio_encoder.{key}");
             if name == format!("{POS_CONV}.weight") {
-                let (g, v) = weight_norm_split(t)?;
+                let (g, v) = weight_norm_split(&t)?;
                 for (suffix, value) in [("original0", g), ("original1", v)] {
                     let n = format!("{POS_CONV}.parametrizations.weight.{suffix}");
                     self.replace(&n, value)?;
@@ -205,7 +205,7 @@ impl Params {
                 }
                 continue;
             }
-            self.replace(&name, HostTensor::from_tensor(t)?)?;
+            self.replace(&name, HostTensor::from_tensor(&t)?)?;
             seen.insert(name);
         }
         Ok(self

@@ -954,7 +954,10 @@ fn remove_leftovers(dir: &Path) {
 /// Write a model checkpoint (safetensors with its config), atomically.
 pub fn write_checkpoint(params: &Params, config: &EmoFaceConfig, path: &Path) -> Result<()> {
     let tensors = params.to_tensors()?;
-    let refs: BTreeMap<&str, &Tensor> = tensors.iter().map(|(k, t)| (k.as_str(), t)).collect();
+    let refs: BTreeMap<&str, Tensor> = tensors
+        .iter()
+        .map(|(k, t)| (k.as_str(), t.clone()))
+        .collect();
     atomically(path, |tmp| Ok(save_safetensors(&refs, config, tmp)?))
 }
 

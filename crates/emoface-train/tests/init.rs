@@ -161,7 +161,7 @@ fn wav2vec2_comes_from_a_hugging_face_checkpoint() {
         let missing = p.load_wav2vec2(&w, &hf, &config).unwrap();
         assert!(missing.len() <= 1, "{layout}: {missing:?}");
         // Every wav2vec 2.0 tensor it has is taken over; nothing else changes.
-        let theirs = w.tensors();
+        let theirs = w.tensors().unwrap();
         for (name, t) in &p.tensors {
             let Some(key) = name.strip_prefix("audio_encoder.") else {
                 assert_eq!(t, &fresh.tensors[name], "{name} changed");
@@ -175,7 +175,7 @@ fn wav2vec2_comes_from_a_hugging_face_checkpoint() {
         // The stored weight-norm pair gives back the checkpoint's effective weight.
         let rebuilt = p.to_weights(&config).unwrap();
         let key = "audio_encoder.encoder.pos_conv_embed.conv.weight";
-        let a = rebuilt.tensors()[key]
+        let a = rebuilt.tensors().unwrap()[key]
             .flatten_all()
             .unwrap()
             .to_vec1::<f32>()

@@ -193,15 +193,22 @@ impl Packed {
                 let mut d = super::zeroed(n.div_ceil(nr) * k * nr);
                 d.par_chunks_mut(k * nr).enumerate().for_each(|(p, panel)| {
                     let cols = nr.min(n - p * nr);
-                    // A layer's weight is B transposed (`rs == 1`): each column of the panel is
-                    // a row of the weight. Blocks of 16 steps read each of those rows a cache
-                    // line at a time while the block being written stays in L1.
-                    const STEPS: usize = 16;
-                    for (kb, block) in panel.chunks_mut(STEPS * nr).enumerate() {
-                        let k0 = kb * STEPS;
-                        for j in 0..cols {
-                            for (q, step) in block.chunks_exact_mut(nr).enumerate() {
-                                step[j] = at(k0 + q, p * nr + j);
+                    if b.rs == 1 {
+                        // A layer's weight is B transposed: each column of the panel is a
+                        // contiguous row of the weight. Writing the panel in order, each step
+                        // reads the next value of every row, from lines already in L1.
+                        let rows: Vec<&[f32]> = (0..cols)
+                            .map(|j| &b.data[(p * nr + j) * b.cs..][..k])
+                            .collect();
+                        for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
+                            for (v, row) in step.iter_mut().zip(&rows) {
+                                *v = row[q];
+                            }
+                        }
+                    } else {
+                        for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
+                            for (j, v) in step[..cols].iter_mut().enumerate() {
+                                *v = at(q, p * nr + j);
                             }
                         }
                     }
@@ -974,7 +981,15 @@ mod tests {
         let b: Vec<f32> = (0..k * n)
             .map(|i| ((i * 53 % 97) as f32) / 48.7 - 1.0)
             .collect();
-        let packed = Packed::with_layout(MatRef::rows(&b, k, n), layout);
+        // B two ways: its rows, and the transpose of its column-major copy (a layer's weight).
+        let b_columns: Vec<f32> = (0..k * n).map(|i| b[(i % k) * n + i / k]).collect();
+        let packings = [
+            ("rows", Packed::with_layout(MatRef::rows(&b, k, n), layout)),
+            (
+                "transposed",
+                Packed::with_layout(MatRef::new(&b_columns, n, k, k, 1).t(), layout),
+            ),
+        ];
         let (want, scale) = reference(&a, &b, m, n, k);
         let col_scale: Vec<f32> = (0..n).map(|j| 2.0 - j as f32 / n as f32).collect();
         let col_bias: Vec<f32> = (0..n).map(|j| j as f32 / n as f32).collect();
@@ -999,20 +1014,21 @@ mod tests {
             MatRef::new(&gapped, m, k, k + gap, 1),
             MatRef::new(&columns, k, m, m, 1).t(),
         ];
-        for (lhs, threads) in views
+        for ((lhs, threads), (b_as, packed)) in views
             .into_iter()
             .flat_map(|v| [(v, Threads::All), (v, Threads::One)])
+            .flat_map(|v| packings.iter().map(move |p| (v, p)))
         {
             // Garbage in the output checks that nothing is added to what was there.
             let mut c = vec![f32::NAN; m * n];
-            matmul_packed(MatMut::rows(&mut c, m, n), lhs, &packed, epilogue, threads);
+            matmul_packed(MatMut::rows(&mut c, m, n), lhs, packed, epilogue, threads);
             for (i, ((&c, &w), &s)) in c.iter().zip(&want).zip(&scale).enumerate() {
                 let j = i % n;
                 let expected = (w * f64::from(col_scale[j]) + f64::from(col_bias[j])).max(0.0);
                 let err = (f64::from(c) - expected).abs();
                 assert!(
                     err <= 2.0 * relative * (s + 1.0),
-                    "{layout:?} {threads:?} A strides {} x {} {m}x{n}x{k} at {i}: {c} vs {expected}, error {err}",
+                    "{layout:?} {threads:?} A strides {} x {}, B as {b_as}, {m}x{n}x{k} at {i}: {c} vs {expected}, error {err}",
                     lhs.rs,
                     lhs.cs
                 );
