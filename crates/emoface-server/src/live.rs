@@ -45,10 +45,9 @@ enum Encoding {
 }
 
 /// How a session's binary messages are to be read.
-#[derive(Clone, Copy)]
 struct Audio {
     encoding: Encoding,
-    rate: u32,
+    resampler: emoface::audio::StreamResampler,
 }
 
 #[derive(Deserialize)]
@@ -75,8 +74,9 @@ pub(crate) async fn upgrade(
         }
     };
     let rate = q.rate.unwrap_or(emoface::audio::SAMPLE_RATE);
-    // Checked here so that a bad rate is a 400 before the upgrade, not an error message after it.
-    emoface::audio::StreamResampler::new(rate).map_err(|e| ApiError::bad_request(e.to_string()))?;
+    // Made here so that a bad rate is a 400 before the upgrade, not an error message after it.
+    let resampler = emoface::audio::StreamResampler::new(rate)
+        .map_err(|e| ApiError::bad_request(e.to_string()))?;
     let post = post_settings(q.seed, q.smooth, q.blink, q.gaze);
     let permit = state.sessions_handle().try_acquire_owned().map_err(|_| {
         ApiError::new(
@@ -85,7 +85,17 @@ pub(crate) async fn upgrade(
         )
     })?;
     Ok(ws.on_upgrade(move |socket| async move {
-        session(socket, state, emotion, post, Audio { encoding, rate }).await;
+        session(
+            socket,
+            state,
+            emotion,
+            post,
+            Audio {
+                encoding,
+                resampler,
+            },
+        )
+        .await;
         drop(permit);
     }))
 }
@@ -158,20 +168,21 @@ async fn run_session(
     post: &emoface::post::PostSettings,
     audio: Audio,
 ) -> Result<(), String> {
+    let rate = audio.resampler.rate();
     let mut live = LiveStream::new(state.engine.as_ref(), emotion, post)
-        .and_then(|live| live.with_input_rate(audio.rate))
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| e.to_string())?
+        .with_resampler(audio.resampler);
     let ready = json!({
         "type": "ready",
         "fps": emoface::FPS,
-        "sample_rate": audio.rate,
+        "sample_rate": rate,
         "controls": emoface::CONTROL_COUNT,
         "latency_s": live.latency_s(),
     });
     if !send_json(socket, ready).await {
         return Ok(());
     }
-    let max_samples = (state.limits.max_clip_s * f64::from(audio.rate)) as usize;
+    let max_samples = (state.limits.max_clip_s * f64::from(rate)) as usize;
     let (mut pending, mut received, mut sent) = (Vec::new(), 0usize, 0usize);
     loop {
         let message = match tokio::time::timeout(state.limits.idle_timeout, socket.recv()).await {

@@ -28,9 +28,15 @@ impl<'a> LiveStream<'a> {
 
     /// The same stream taking mono samples at `rate` Hz, resampled to 16 kHz as they arrive
     /// ([`StreamResampler`] with the live block; 16 kHz passes through unchanged).
-    pub fn with_input_rate(mut self, rate: u32) -> Result<Self> {
-        self.resampler = StreamResampler::new(rate)?;
-        Ok(self)
+    pub fn with_input_rate(self, rate: u32) -> Result<Self> {
+        Ok(self.with_resampler(StreamResampler::new(rate)?))
+    }
+
+    /// [`LiveStream::with_input_rate`] with a resampler already made (a server checks the rate
+    /// with it before it accepts the connection).
+    pub fn with_resampler(mut self, resampler: StreamResampler) -> Self {
+        self.resampler = resampler;
+        self
     }
 
     /// The sample rate [`LiveStream::push`] takes.
