@@ -70,7 +70,33 @@ impl Stored {
     fn tensor(&self) -> candle_core::Result<Tensor> {
         match self {
             Stored::Tensor(t) => Ok(t.clone()),
-            Stored::Mapped { map, bytes, dims } => f32_tensor(&map[bytes.clone()], dims),
+            Stored::Mapped { map, bytes, dims } => {
+                let t = f32_tensor(&map[bytes.clone()], dims)?;
+                release(map, bytes.clone());
+                Ok(t)
+            }
+        }
+    }
+}
+
+/// Drop the whole pages of `bytes` from this process's memory once they are copied: a model holds
+/// its weights packed, and the mapped file would otherwise stay resident beside them. The page cache
+/// keeps them, so reading them again costs no disk.
+fn release(map: &memmap2::Mmap, bytes: Range<usize>) {
+    #[cfg(unix)]
+    {
+        // SAFETY: sysconf has no preconditions.
+        let page = usize::try_from(unsafe { libc::sysconf(libc::_SC_PAGESIZE) }).unwrap_or(0);
+        if page == 0 {
+            return;
+        }
+        let (start, end) = (bytes.start.next_multiple_of(page), bytes.end / page * page);
+        if end > start {
+            // SAFETY: the map is a read-only file mapping, so after MADV_DONTNEED a read of these
+            // pages gives the file's bytes again, as before. Failure only leaves them resident.
+            let _ = unsafe {
+                map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, start, end - start)
+            };
         }
     }
 }
