@@ -1,17 +1,14 @@
 //! Damaged or mismatched checkpoints give errors that name the problem, never a panic.
 
+mod common;
+use common::fixture;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use emoface_neural::EmoFace;
 use emoface_neural::checkpoint::{self, Source};
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
-}
 
 fn error_of(path: &Path) -> String {
     match EmoFace::load(path) {

@@ -12,6 +12,9 @@
 //! large "stable layer norm" architecture, broken JSON, an unknown hub id, a missing tensor) give an
 //! error that says why, never a panic.
 
+mod common;
+use common::max_abs_diff;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -24,9 +27,7 @@ const TOLERANCE: f32 = 1e-4;
 const CASES: usize = 3;
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/hf")
-        .join(name)
+    common::fixture("hf").join(name)
 }
 
 fn read(path: &Path) -> HashMap<String, Tensor> {
@@ -47,20 +48,6 @@ fn fixture_config() -> Wav2Vec2Config {
         num_conv_pos_embedding_groups: 4,
         layer_norm_eps: 1e-5,
     }
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
 }
 
 fn path_str(p: &Path) -> &str {

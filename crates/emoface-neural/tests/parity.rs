@@ -1,8 +1,10 @@
 //! The Rust network against PyTorch's outputs for the same weights (tests/fixtures, made by
 //! scripts/make_neural_fixtures.py): max abs difference <= 1e-4 before post-processing.
 
+mod common;
+use common::{fixture, max_abs_diff};
+
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use emoface::emotion::EmotionWeights;
@@ -11,12 +13,6 @@ use emoface_neural::{EmoFace, Form, LongAudio, NeuralEngine};
 
 const TOLERANCE: f32 = 1e-4;
 const CASES: usize = 4;
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
-}
 
 fn read(name: &str) -> HashMap<String, Tensor> {
     candle_core::safetensors::load(fixture(name), &Device::Cpu).expect("fixture readable")
@@ -38,20 +34,6 @@ fn cases() -> Vec<Case> {
             }
         })
         .collect()
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
 }
 
 /// Every case of a model against PyTorch; returns the worst difference.

@@ -2,7 +2,8 @@
 //! (tests/fixtures/spec_augment.json, made by scripts/make_regularisation_fixtures.py), dropout's
 //! rate and scale, and the training forward without regularisation equal to the inference forward.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::fixture;
 
 use candle_core::Tensor;
 use emoface::Emotion;
@@ -12,12 +13,6 @@ use emoface_neural::{EmoFace, EmoFaceConfig, Form, Regularisation, TrainPass};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
-}
 
 #[derive(Deserialize)]
 struct Fixture {

@@ -2,8 +2,11 @@
 //! chunking does not change the output, the frame count is the offline one, the distance from the
 //! offline engine is within a measured bound, and bad input or settings give clear errors.
 
+mod common;
+use common::fixture;
+
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use emoface::animation::Frame;
@@ -15,12 +18,6 @@ use emoface_neural::stream::offline_on_stream_grid;
 use emoface_neural::{EmoFace, LongAudio, NeuralEngine, NeuralStream, StreamSettings};
 
 const CASES: usize = 4;
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
-}
 
 /// The raw 16 kHz samples of the fixture cases (401 samples to 1.2 s).
 fn cases() -> Vec<Vec<f32>> {
