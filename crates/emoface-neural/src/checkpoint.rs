@@ -566,7 +566,6 @@ fn top_level_keys(path: &Path) -> Result<Vec<String>, NeuralError> {
 }
 
 fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
-    let metadata = safetensors_metadata(path)?;
     let invalid = |e: &dyn std::fmt::Display| bad(path, format!("invalid safetensors file: {e}"));
     let file = std::fs::File::open(path).map_err(|source| NeuralError::Io {
         path: path.into(),
@@ -576,6 +575,8 @@ fn load_safetensors(path: &Path) -> Result<Weights, NeuralError> {
     // usual mmap caveat, which every safetensors loader shares.
     let map = Arc::new(unsafe { memmap2::Mmap::map(&file) }.map_err(|e| invalid(&e))?);
     let st = safetensors::SafeTensors::deserialize(&map).map_err(|e| invalid(&e))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&map).map_err(|e| invalid(&e))?;
+    let metadata = header.metadata().clone().unwrap_or_default();
     let tensors = st
         .tensors()
         .into_iter()
@@ -619,38 +620,6 @@ fn f32_tensor(bytes: &[u8], shape: &[usize]) -> candle_core::Result<Tensor> {
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect_into_vec(&mut values);
     Tensor::from_vec(values, shape, &Device::Cpu)
-}
-
-/// The `__metadata__` of a safetensors header (8-byte little-endian length, then JSON).
-fn safetensors_metadata(path: &Path) -> Result<HashMap<String, String>, NeuralError> {
-    let mut file = std::fs::File::open(path).map_err(|source| NeuralError::Io {
-        path: path.into(),
-        source,
-    })?;
-    let mut len = [0u8; 8];
-    file.read_exact(&mut len)
-        .map_err(|_| bad(path, "truncated safetensors header"))?;
-    let len = u64::from_le_bytes(len);
-    if len > 100_000_000 {
-        return Err(bad(
-            path,
-            format!("safetensors header of {len} bytes is implausible"),
-        ));
-    }
-    let mut header = vec![0u8; len as usize];
-    file.read_exact(&mut header)
-        .map_err(|_| bad(path, "truncated safetensors header"))?;
-    let header: serde_json::Value = serde_json::from_slice(&header)
-        .map_err(|e| bad(path, format!("bad safetensors header: {e}")))?;
-    Ok(header
-        .get("__metadata__")
-        .and_then(|m| m.as_object())
-        .map(|m| {
-            m.iter()
-                .filter_map(|(k, v)| v.as_str().map(|v| (k.clone(), v.to_string())))
-                .collect()
-        })
-        .unwrap_or_default())
 }
 
 /// Write tensors with `config` in the metadata, so that the file says its form and sizes.
