@@ -48,10 +48,10 @@ pub struct Weights {
 /// A tensor as a checkpoint holds it.
 enum Stored {
     Tensor(Tensor),
-    /// Little-endian f32 values lying in a memory-mapped file, copied out when the model asks for
-    /// them. The model packs each copy and drops it before asking for the next, so the copies
-    /// reuse memory: faulting in fresh pages for a whole second copy of the checkpoint cost more
-    /// than the copying itself.
+    /// Little-endian f32 values lying in a memory-mapped file: read in place by the CPU kernels
+    /// ([`Weights::get_mapped`]) or copied out when the model asks for a tensor. The model packs
+    /// each copy and drops it before asking for the next, so the copies reuse memory: faulting in
+    /// fresh pages for a whole second copy of the checkpoint cost more than the copying itself.
     Mapped {
         map: Arc<memmap2::Mmap>,
         bytes: Range<usize>,
@@ -76,6 +76,26 @@ impl Stored {
                 Ok(t)
             }
         }
+    }
+}
+
+/// A tensor's f32 values where they lie in a memory-mapped checkpoint, for the CPU kernels to read
+/// in place: loading copies nothing, and the page cache already holds the pages (faulting in
+/// fresh memory for a copy cost about 1.2 ms per MB here). The file must not be changed in place
+/// (truncated, rewritten) while a model made from it lives; replacing it by rename, as `emoface
+/// convert` writes, is safe.
+#[derive(Clone)]
+pub struct MappedF32 {
+    map: Arc<memmap2::Mmap>,
+    bytes: Range<usize>,
+}
+
+impl AsRef<[f32]> for MappedF32 {
+    fn as_ref(&self) -> &[f32] {
+        let bytes = &self.map[self.bytes.clone()];
+        // SAFETY: `Weights::get_mapped` makes one only of bytes aligned for f32, on a
+        // little-endian target, so they are the values; every bit pattern is an f32.
+        unsafe { std::slice::from_raw_parts(bytes.as_ptr().cast(), bytes.len() / 4) }
     }
 }
 
@@ -160,6 +180,13 @@ impl Weights {
 
     /// A tensor of exactly `shape`, marked as used.
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor, NeuralError> {
+        let t = self.get_shape(name, shape)?;
+        self.used.borrow_mut().insert(name.to_string());
+        Ok(t.tensor()?)
+    }
+
+    /// The stored tensor `name`, which must have `shape`.
+    fn get_shape(&self, name: &str, shape: &[usize]) -> Result<&Stored, NeuralError> {
         let t = self
             .tensors
             .get(name)
@@ -171,8 +198,29 @@ impl Weights {
                 found: t.dims().to_vec(),
             });
         }
+        Ok(t)
+    }
+
+    /// [`Weights::get`] without the copy: the tensor's values in the mapped file, if it lies in
+    /// one as aligned f32 (`None` otherwise, marking nothing: then use `get`).
+    pub fn get_mapped(
+        &self,
+        name: &str,
+        shape: &[usize],
+    ) -> Result<Option<MappedF32>, NeuralError> {
+        let Some(Stored::Mapped { map, bytes, .. }) = self.tensors.get(name) else {
+            return Ok(None);
+        };
+        let aligned = map[bytes.clone()].as_ptr().cast::<f32>().is_aligned();
+        if !aligned || cfg!(target_endian = "big") {
+            return Ok(None);
+        }
+        self.get_shape(name, shape)?;
         self.used.borrow_mut().insert(name.to_string());
-        Ok(t.tensor()?)
+        Ok(Some(MappedF32 {
+            map: map.clone(),
+            bytes: bytes.clone(),
+        }))
     }
 
     /// A tensor that may be absent, of the given rank.
@@ -260,6 +308,15 @@ impl Scope<'_> {
 
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor, NeuralError> {
         self.w.get(&self.join(name), shape)
+    }
+
+    /// [`Weights::get_mapped`].
+    pub fn get_mapped(
+        &self,
+        name: &str,
+        shape: &[usize],
+    ) -> Result<Option<MappedF32>, NeuralError> {
+        self.w.get_mapped(&self.join(name), shape)
     }
 
     /// A tensor that may be absent; present, it must have `shape`.

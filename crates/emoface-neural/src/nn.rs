@@ -13,7 +13,7 @@ use candle_core::{CpuStorage, D, DType, Device, Storage, Tensor};
 
 use crate::NeuralError;
 use crate::checkpoint::Scope;
-use crate::cpu::{self, Epilogue, MatMut, MatRef, Packed, Threads};
+use crate::cpu::{self, Epilogue, MatMut, MatRef, Packed, Threads, Values};
 use crate::regularisation::TrainPass;
 
 pub use crate::cpu::{Activation, Precision};
@@ -49,12 +49,30 @@ fn cpu_tensor(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
     Ok(Tensor::from_vec(data, (rows, cols), &Device::Cpu)?)
 }
 
-/// A weight matrix as torch stores it, `(out, in)`: a candle tensor, or packed (transposed, for
-/// `x W^T`) for [`crate::cpu`]'s kernels.
-#[derive(Clone, Debug)]
+/// A weight matrix as torch stores it, `(out, in)`: a candle tensor; blocks of its rows where they
+/// lie (a mapped checkpoint's, or memory), not yet packed; or packed (transposed, for `x W^T`) for
+/// [`crate::cpu`]'s kernels.
+#[derive(Clone)]
 enum Matrix {
     Tensor(Tensor),
+    Rows {
+        blocks: Vec<(Values, usize)>,
+        cols: usize,
+    },
     Packed(Arc<Packed>),
+}
+
+impl std::fmt::Debug for Matrix {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Matrix::Tensor(t) => write!(f, "Tensor({:?})", t.shape()),
+            Matrix::Rows { blocks, cols } => {
+                let rows: usize = blocks.iter().map(|(_, r)| r).sum();
+                write!(f, "Rows({rows} x {cols} in {} blocks)", blocks.len())
+            }
+            Matrix::Packed(p) => write!(f, "{p:?}"),
+        }
+    }
 }
 
 impl Matrix {
@@ -71,9 +89,42 @@ impl Matrix {
         })
     }
 
-    fn tensor(&self) -> Result<&Tensor> {
+    /// [`Matrix::pack`] for any form: rows are handed to the kernels as they lie.
+    fn packed(self, precision: Precision) -> Result<Self> {
         match self {
-            Matrix::Tensor(t) => Ok(t),
+            Matrix::Tensor(w) => Matrix::pack(w, precision),
+            Matrix::Rows { blocks, cols } => Ok(Matrix::Packed(Arc::new(
+                Packed::from_rows(blocks, cols, precision).map_err(NeuralError::Config)?,
+            ))),
+            Matrix::Packed(_) => Ok(self),
+        }
+    }
+
+    /// The rows as blocks, if they can be read on the CPU: a tensor's copied out.
+    fn rows(&self) -> Option<(Vec<(Values, usize)>, usize)> {
+        match self {
+            Matrix::Rows { blocks, cols } => Some((blocks.clone(), *cols)),
+            Matrix::Tensor(t) => {
+                let (rows, cols) = t.dims2().ok()?;
+                let values = on_cpu(&[&t.contiguous().ok()?], |d| d[0].to_vec())?;
+                Some((vec![(Arc::new(values) as Values, rows)], cols))
+            }
+            Matrix::Packed(_) => None,
+        }
+    }
+
+    /// The weight as a tensor (rows copied out).
+    fn tensor(&self) -> Result<Tensor> {
+        match self {
+            Matrix::Tensor(t) => Ok(t.clone()),
+            Matrix::Rows { blocks, cols } => {
+                let values: Vec<f32> = blocks
+                    .iter()
+                    .flat_map(|(v, _)| (**v).as_ref().iter().copied())
+                    .collect();
+                let rows = values.len() / cols.max(&1);
+                cpu_tensor(values, rows, *cols)
+            }
             Matrix::Packed(_) => Err(NeuralError::Config(
                 "a packed weight cannot be changed after loading".into(),
             )),
@@ -84,6 +135,7 @@ impl Matrix {
     fn out_dim(&self) -> Result<usize> {
         Ok(match self {
             Matrix::Tensor(t) => t.dim(0)?,
+            Matrix::Rows { blocks, .. } => blocks.iter().map(|(_, r)| r).sum(),
             Matrix::Packed(p) => p.n(),
         })
     }
@@ -115,10 +167,18 @@ pub struct Linear {
 
 impl Linear {
     /// `<name>.weight` of `(out, in)` and `<name>.bias` of `(out)`.
+    /// A weight in a mapped checkpoint stays there until packed.
     pub fn load(s: &Scope, in_dim: usize, out_dim: usize) -> Result<Self> {
-        let w = s.get("weight", &[out_dim, in_dim])?;
+        let shape = [out_dim, in_dim];
+        let w = match s.get_mapped("weight", &shape)? {
+            Some(m) => Matrix::Rows {
+                blocks: vec![(Arc::new(m) as Values, out_dim)],
+                cols: in_dim,
+            },
+            None => Matrix::Tensor(s.get("weight", &shape)?),
+        };
         let b = s.get("bias", &[out_dim])?;
-        Ok(Self::new(w, Some(b)))
+        Ok(Self { w, b: Some(b) })
     }
 
     /// From torch's `(out, in)` weight.
@@ -131,33 +191,40 @@ impl Linear {
 
     /// The layer ready for inference: its weight packed for the CPU kernels when they will run it.
     pub fn pack(self, precision: Precision) -> Result<Self> {
-        Ok(match self.w {
-            Matrix::Tensor(w) => Self {
-                w: Matrix::pack(w, precision)?,
-                b: self.b,
-            },
-            Matrix::Packed(_) => self,
+        Ok(Self {
+            w: self.w.packed(precision)?,
+            b: self.b,
         })
     }
 
     /// Several layers that read the same input as one, outputs side by side: one larger GEMM.
+    /// Weights the CPU reads stay where they are, as blocks of the one weight's rows.
     pub fn concat(parts: &[Linear]) -> Result<Self> {
+        let bs: Option<Vec<&Tensor>> = parts.iter().map(|p| p.b.as_ref()).collect();
+        let b = bs.map(|bs| Tensor::cat(&bs, 0)).transpose()?;
+        let rows: Option<Vec<_>> = parts.iter().map(|p| p.w.rows()).collect();
+        if let Some(rows) = rows
+            && let Some(&(_, cols)) = rows.first()
+            && rows.iter().all(|(_, c)| *c == cols)
+        {
+            let blocks = rows.into_iter().flat_map(|(blocks, _)| blocks).collect();
+            return Ok(Self {
+                w: Matrix::Rows { blocks, cols },
+                b,
+            });
+        }
         let ws = parts
             .iter()
             .map(|p| p.w.tensor())
             .collect::<Result<Vec<_>>>()?;
-        let bs: Option<Vec<&Tensor>> = parts.iter().map(|p| p.b.as_ref()).collect();
-        Ok(Self::new(
-            Tensor::cat(&ws, 0)?,
-            bs.map(|bs| Tensor::cat(&bs, 0)).transpose()?,
-        ))
+        Ok(Self::new(Tensor::cat(&ws, 0)?, b))
     }
 
     /// `self` then `next`, as one layer: `B (A x + a) + b = (B A) x + (B a + b)`, the products
     /// taken in f64 so that the folded weights are the exact ones rounded once.
     pub fn then(&self, next: &Linear) -> Result<Self> {
         let f64 = |t: &Tensor| t.to_dtype(DType::F64);
-        let (a, b) = (f64(self.w.tensor()?)?, f64(next.w.tensor()?)?);
+        let (a, b) = (f64(&self.w.tensor()?)?, f64(&next.w.tensor()?)?);
         let w = b.matmul(&a)?.to_dtype(DType::F32)?;
         let bias = match (&self.b, &next.b) {
             (None, nb) => nb.clone(),
@@ -208,7 +275,8 @@ impl Linear {
                 })?;
                 cpu_tensor(y, rows, out_dim)
             }
-            Matrix::Tensor(w) => {
+            Matrix::Tensor(_) | Matrix::Rows { .. } => {
+                let w = self.w.tensor()?;
                 let y = x.matmul(&w.t()?)?;
                 let y = match &self.b {
                     Some(b) => y.broadcast_add(b)?,
@@ -384,8 +452,9 @@ impl Conv {
                 .ok_or_else(|| NeuralError::Config("conv weights are not packed".into()))?;
                 cpu_tensor(y, l_out, c_out)
             }
-            Matrix::Tensor(wk) => {
-                let w = wk.reshape((c_out, k, c_in))?.permute((0, 2, 1))?;
+            Matrix::Tensor(_) | Matrix::Rows { .. } => {
+                let w = self.wk.tensor()?;
+                let w = w.reshape((c_out, k, c_in))?.permute((0, 2, 1))?;
                 let y = x.t()?.unsqueeze(0)?.conv1d(&w.contiguous()?, 0, s, 1, 1)?;
                 activate(y.squeeze(0)?.t()?, act)
             }
@@ -458,7 +527,7 @@ impl GroupedConv {
         let packed = (0..groups)
             .map(|g| match Matrix::pack(wk.get(g)?, precision)? {
                 Matrix::Packed(p) => Ok(Some(p)),
-                Matrix::Tensor(_) => Ok(None),
+                Matrix::Tensor(_) | Matrix::Rows { .. } => Ok(None),
             })
             .collect::<Result<Option<Vec<_>>>>()?;
         Ok(Self {

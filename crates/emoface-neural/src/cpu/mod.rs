@@ -216,7 +216,7 @@ pub(crate) use multiversion;
 
 mod packed;
 
-pub use packed::{Epilogue, Packed, Precision, amx_available, matmul_packed};
+pub use packed::{Epilogue, Packed, Precision, Values, amx_available, matmul_packed};
 
 /// The non-linearity after a layer, fused into its product's [`Epilogue`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

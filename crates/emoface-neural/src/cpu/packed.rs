@@ -15,9 +15,17 @@
 //!   rounded to bf16 (nearest even), sums in f32. AMX is enabled through Linux's `arch_prctl`.
 //! - Without either B stays row-major and the product goes to the `gemm` crate.
 //!
+//! On AVX2 a layer's weight `W = B^T` may instead stay where it lies, usually in the mapped
+//! checkpoint ([`Packed::from_rows`]): the same kernel computes `C^T = W A^T`, reading W's rows in
+//! place as its A, with A^T packed per product as its B (a copy of the activations, not of the
+//! weights) and each task's tile of `C^T` transposed into `C`. Loading then copies nothing, and
+//! the products ran as fast as with packed weights here (within 2% from 1 s to 30 s of audio).
+//!
 //! An [`Epilogue`] (per-column scale and bias, then an activation) runs on each strip of rows (or
 //! AMX tile) as its last block of depth is stored, while it is in L1: a layer's bias and GELU
 //! cost no pass of their own.
+
+use std::sync::Arc;
 
 use rayon::prelude::*;
 
@@ -87,6 +95,12 @@ impl F32Kernel {
             .find(|k| k.available())
     }
 
+    /// [`F32Kernel::detect`], once.
+    fn fastest() -> Option<Self> {
+        static KERNEL: std::sync::OnceLock<Option<F32Kernel>> = std::sync::OnceLock::new();
+        *KERNEL.get_or_init(Self::detect)
+    }
+
     const fn mr(self) -> usize {
         match self {
             Self::Avx512 => 12,
@@ -124,6 +138,19 @@ enum Data {
     F32(F32Kernel, Vec<f32>),
     /// Panels of `k / 32` steps, each two 16 x 16 tiles of bf16 pairs.
     Bf16(Vec<u16>),
+    /// The weight's own rows, `(n, k)` in blocks one after another, read where they lie by the
+    /// AVX2 kernel, which computes `C^T = W A^T` with A packed per product.
+    Rows(Vec<RowBlock>),
+}
+
+/// f32 values that the kernels may read for as long as they keep the handle: a weight's rows in a
+/// mapped checkpoint, or in memory.
+pub type Values = Arc<dyn AsRef<[f32]> + Send + Sync>;
+
+/// Consecutive rows of a weight, `rows x k` values.
+struct RowBlock {
+    values: Values,
+    rows: usize,
 }
 
 impl std::fmt::Debug for Packed {
@@ -133,6 +160,7 @@ impl std::fmt::Debug for Packed {
             Data::F32(F32Kernel::Avx512, _) => "f32, AVX-512",
             Data::F32(F32Kernel::Avx2, _) => "f32, AVX2",
             Data::Bf16(_) => "bf16",
+            Data::Rows(_) => "f32, AVX2, rows in place",
         };
         write!(f, "Packed({} x {}, {kind})", self.k, self.n)
     }
@@ -142,7 +170,6 @@ impl Packed {
     /// Pack `b` for the fastest kernel of `precision` on this CPU. bf16 needs AMX; the error says
     /// what is missing.
     pub fn new(b: MatRef<'_>, precision: Precision) -> Result<Self, String> {
-        static F32: std::sync::OnceLock<Option<F32Kernel>> = std::sync::OnceLock::new();
         let layout = match precision {
             Precision::Bf16 if amx_available() => Layout::Bf16,
             Precision::Bf16 => {
@@ -150,11 +177,42 @@ impl Packed {
                             this CPU or kernel does not offer it"
                     .into());
             }
-            Precision::F32 => F32
-                .get_or_init(F32Kernel::detect)
-                .map_or(Layout::Plain, Layout::F32),
+            Precision::F32 => F32Kernel::fastest().map_or(Layout::Plain, Layout::F32),
         };
         Ok(Self::with_layout(b, layout))
+    }
+
+    /// `B = W^T` for a layer's weight `W` of `(n, k)`, given as blocks of its rows, each `rows x
+    /// k` values, in order. In f32 on AVX2 the kernel reads them where they lie (a mapped
+    /// checkpoint's pages: nothing is copied at load); any other kernel packs a copy.
+    pub fn from_rows(
+        blocks: Vec<(Values, usize)>,
+        k: usize,
+        precision: Precision,
+    ) -> Result<Self, String> {
+        if let Some((v, rows)) = blocks.iter().find(|(v, rows)| values(v).len() != rows * k) {
+            return Err(format!(
+                "a block of {rows} weight rows of {k} holds {} values",
+                values(v).len()
+            ));
+        }
+        let n = blocks.iter().map(|(_, rows)| rows).sum();
+        if precision == Precision::F32 && F32Kernel::fastest().is_some_and(F32Kernel::reads_rows) {
+            let blocks = blocks
+                .into_iter()
+                .map(|(values, rows)| RowBlock { values, rows })
+                .collect();
+            return Ok(Self {
+                k,
+                n,
+                data: Data::Rows(blocks),
+            });
+        }
+        let w: Vec<f32> = blocks
+            .iter()
+            .flat_map(|(v, _)| values(v).iter().copied())
+            .collect();
+        Self::new(MatRef::rows(&w, n, k).t(), precision)
     }
 
     /// Pack `b` in `layout`, which this CPU must run: the kernels rely on it.
@@ -189,30 +247,8 @@ impl Packed {
                 Data::Bf16(d)
             }
             Layout::F32(kernel) => {
-                let nr = kernel.nr();
-                let mut d = super::zeroed(n.div_ceil(nr) * k * nr);
-                d.par_chunks_mut(k * nr).enumerate().for_each(|(p, panel)| {
-                    let cols = nr.min(n - p * nr);
-                    if b.rs == 1 {
-                        // A layer's weight is B transposed: each column of the panel is a
-                        // contiguous row of the weight. Writing the panel in order, each step
-                        // reads the next value of every row, from lines already in L1.
-                        let rows: Vec<&[f32]> = (0..cols)
-                            .map(|j| &b.data[(p * nr + j) * b.cs..][..k])
-                            .collect();
-                        for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
-                            for (v, row) in step.iter_mut().zip(&rows) {
-                                *v = row[q];
-                            }
-                        }
-                    } else {
-                        for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
-                            for (j, v) in step[..cols].iter_mut().enumerate() {
-                                *v = at(q, p * nr + j);
-                            }
-                        }
-                    }
-                });
+                let mut d = super::zeroed(n.div_ceil(kernel.nr()) * k * kernel.nr());
+                f32_panels(b, kernel.nr(), &mut d, Threads::All);
                 Data::F32(kernel, d)
             }
             Layout::Plain => {
@@ -230,6 +266,70 @@ impl Packed {
 
     pub fn n(&self) -> usize {
         self.n
+    }
+}
+
+fn values(v: &Values) -> &[f32] {
+    (**v).as_ref()
+}
+
+/// Writes `b` (`k x n`) into `d` as the f32 kernels' panels: per `nr` columns, `k` steps of `nr`
+/// values, the columns past `n` zero.
+fn f32_panels(b: MatRef<'_>, nr: usize, d: &mut [f32], threads: Threads) {
+    let (k, n) = (b.rows, b.cols);
+    if k == 0 {
+        return;
+    }
+    let at = |i: usize, j: usize| b.data[i * b.rs + j * b.cs];
+    let fill = |(p, panel): (usize, &mut [f32])| {
+        let cols = nr.min(n - p * nr);
+        #[cfg(target_arch = "x86_64")]
+        if b.rs == 1 && std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present; the view (checked when built) holds `cols` columns of `k`
+            // values from column `p * nr` on, each contiguous at stride `cs`, and the panel `k`
+            // steps of `nr >= cols`.
+            unsafe {
+                avx2::transpose(
+                    b.data[p * nr * b.cs..].as_ptr(),
+                    b.cs,
+                    cols,
+                    k,
+                    panel.as_mut_ptr(),
+                    nr,
+                );
+            }
+            if cols < nr {
+                for step in panel.chunks_exact_mut(nr) {
+                    step[cols..].fill(0.0);
+                }
+            }
+            return;
+        }
+        if b.rs == 1 {
+            // A layer's weight is B transposed: each column of the panel is a contiguous row of
+            // the weight. Writing the panel in order, each step reads the next value of every row,
+            // from lines already in L1.
+            let rows: Vec<&[f32]> = (0..cols)
+                .map(|j| &b.data[(p * nr + j) * b.cs..][..k])
+                .collect();
+            for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
+                for (v, row) in step.iter_mut().zip(&rows) {
+                    *v = row[q];
+                }
+                step[cols..].fill(0.0);
+            }
+        } else {
+            for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
+                for (j, v) in step[..cols].iter_mut().enumerate() {
+                    *v = at(q, p * nr + j);
+                }
+                step[cols..].fill(0.0);
+            }
+        }
+    };
+    match threads {
+        Threads::All => d.par_chunks_mut(k * nr).enumerate().for_each(fill),
+        Threads::One => d.chunks_mut(k * nr).enumerate().for_each(fill),
     }
 }
 
@@ -346,6 +446,17 @@ struct Out(*mut f32);
 unsafe impl Send for Out {}
 unsafe impl Sync for Out {}
 
+impl Out {
+    /// The address `offset` values on.
+    ///
+    /// # Safety
+    /// As `pointer::add`: the result must lie inside the output.
+    unsafe fn add(self, offset: usize) -> *mut f32 {
+        // SAFETY: as the caller guarantees.
+        unsafe { self.0.add(offset) }
+    }
+}
+
 /// `dst = epilogue(lhs * rhs)`, on the calling thread or on all of rayon's.
 pub fn matmul_packed(
     dst: MatMut<'_>,
@@ -388,6 +499,7 @@ pub fn matmul_packed(
         }
         Data::F32(kernel, _) => (F32_STRIPS * kernel.mr(), kernel.nr()),
         Data::Bf16(_) => (MC_AMX, AMX_NR),
+        Data::Rows(ref blocks) => return matmul_rows(dst, lhs, blocks, k, &epilogue, threads),
     };
     let panels = n.div_ceil(nr);
     let row_blocks = m.div_ceil(mc);
@@ -453,6 +565,105 @@ pub fn matmul_packed(
     }
 }
 
+thread_local! {
+    /// The panels of A^T for [`matmul_rows`], kept between products so that a long clip's
+    /// activations do not fault in fresh pages for each one.
+    static PANELS: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
+/// [`matmul_packed`] for a weight kept as its rows: `C^T = W A^T` on the AVX2 kernel, W read in
+/// place as its A and A^T packed once into panels as its B. Each task takes a block of W's rows
+/// (inside one of its blocks) and a group of panels, computes that tile of `C^T` in a buffer of its
+/// own and writes it into `C` transposed, with the epilogue.
+fn matmul_rows(
+    dst: MatMut<'_>,
+    lhs: MatRef<'_>,
+    blocks: &[RowBlock],
+    k: usize,
+    epilogue: &Epilogue<'_>,
+    threads: Threads,
+) {
+    let kernel = F32Kernel::Avx2;
+    let (mr, nr) = (kernel.mr(), kernel.nr());
+    let (m, n) = (dst.rows, dst.cols);
+    let panels = m.div_ceil(nr);
+    let workers = match threads {
+        Threads::All => rayon::current_num_threads(),
+        Threads::One => 1,
+    };
+    // A^T is read once per block of W's rows: no more blocks than give each thread about 16
+    // tasks to balance, so that a long clip's A^T (larger than the L3 at 60 s) is not streamed
+    // from memory once per 48 rows.
+    let min_groups = panels.div_ceil(NC_PANELS);
+    let mc = n
+        .div_ceil((16 * workers).div_ceil(min_groups))
+        .next_multiple_of(mr);
+    // Taken, not borrowed: a rayon thread waiting on this product may run another one meanwhile.
+    let mut buf = PANELS.take();
+    buf.resize(buf.len().max(panels * k * nr), 0.0);
+    f32_panels(lhs.t(), nr, &mut buf[..panels * k * nr], threads);
+    // (block, first row in it, first column of C, rows)
+    let mut strips = Vec::new();
+    let mut col = 0;
+    for (i, b) in blocks.iter().enumerate() {
+        for r in (0..b.rows).step_by(mc) {
+            strips.push((i, r, col + r, mc.min(b.rows - r)));
+        }
+        col += b.rows;
+    }
+    let groups = (16 * workers)
+        .div_ceil(strips.len().max(1))
+        .max(min_groups)
+        .clamp(1, panels);
+    let per = panels.div_ceil(groups);
+    let tasks: Vec<_> = strips
+        .iter()
+        .flat_map(|&s| (0..panels).step_by(per).map(move |p| (s, p)))
+        .collect();
+    let out = Out(dst.data.as_mut_ptr());
+    let rs = dst.rs;
+    let at = &buf[..];
+    let task = |&((block, r, c, h), p0): &((usize, usize, usize, usize), usize)| {
+        let p1 = (p0 + per).min(panels);
+        let width = (p1 - p0) * nr;
+        let frames = width.min(m - p0 * nr);
+        let w = &values(&blocks[block].values)[r * k..(r + h) * k];
+        let mut ct = vec![0f32; h * width];
+        block_f32(
+            kernel,
+            0..h,
+            0..p1 - p0,
+            None,
+            MatRef::rows(w, h, k),
+            &at[p0 * k * nr..p1 * k * nr],
+            k,
+            m - p0 * nr,
+            Out(ct.as_mut_ptr()),
+            width,
+            &Epilogue::NONE,
+        );
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `ct` holds `h` rows of `width >= frames` values; rows `p0 * nr ..` `p0 * nr +
+        // frames` <= m and columns `c .. c + h` <= n lie inside the output view, in this task's
+        // block, which no other task touches. Rows in place exist only where AVX2 runs.
+        unsafe {
+            avx2::transpose(ct.as_ptr(), width, h, frames, out.add(p0 * nr * rs + c), rs);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("weights stay in rows only on x86-64");
+        for f in p0 * nr..p0 * nr + frames {
+            // SAFETY: as above, row `f` of this task's block.
+            let row = unsafe { std::slice::from_raw_parts_mut(out.add(f * rs + c), h) };
+            epilogue.apply(row, c);
+        }
+    };
+    match threads {
+        Threads::All => tasks.par_iter().for_each(task),
+        Threads::One => tasks.iter().for_each(task),
+    }
+    PANELS.set(buf);
+}
+
 /// A block of rows of A in the order its kernel reads them.
 enum APack {
     /// Per `KC` block of depth, strips of the kernel's rows (the last one shorter), each strip `kc`
@@ -502,6 +713,7 @@ impl APack {
                 APack::Bf16(a)
             }
             Data::Plain(_) => unreachable!("plain weights use the gemm crate"),
+            Data::Rows(_) => unreachable!("weights in rows take matmul_rows"),
         }
     }
 }
@@ -823,6 +1035,69 @@ mod avx2 {
 
     const NR: usize = super::F32Kernel::Avx2.nr();
 
+    /// `dst[f * ldd + i] = src[i * lds + f]` for `i < h`, `f < w`: a tile of `C^T` into `C`, in
+    /// blocks of 8 x 8 transposed in registers (a value at a time, the copy cost a tenth of a
+    /// 1 s clip's products).
+    ///
+    /// # Safety
+    /// `src` must hold `h` rows of `w` values at stride `lds`, and `dst` `w` rows of `h` at stride
+    /// `ldd`, not read or written by anyone else meanwhile.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn transpose(
+        src: *const f32,
+        lds: usize,
+        h: usize,
+        w: usize,
+        dst: *mut f32,
+        ldd: usize,
+    ) {
+        // SAFETY: every load and store is inside the rows the caller vouches for.
+        unsafe {
+            let (h8, w8) = (h / 8 * 8, w / 8 * 8);
+            for i0 in (0..h8).step_by(8) {
+                for f0 in (0..w8).step_by(8) {
+                    let r: [__m256; 8] =
+                        std::array::from_fn(|r| _mm256_loadu_ps(src.add((i0 + r) * lds + f0)));
+                    let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+                    let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+                    let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+                    let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+                    let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+                    let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+                    let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+                    let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+                    // Columns 0-3 of rows 0-3 (low lanes) and 4-7 (high lanes), then rows 4-7.
+                    let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+                    let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+                    let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+                    let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+                    let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+                    let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+                    let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+                    let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+                    let columns = [
+                        _mm256_permute2f128_ps::<0x20>(s0, s4),
+                        _mm256_permute2f128_ps::<0x20>(s1, s5),
+                        _mm256_permute2f128_ps::<0x20>(s2, s6),
+                        _mm256_permute2f128_ps::<0x20>(s3, s7),
+                        _mm256_permute2f128_ps::<0x31>(s0, s4),
+                        _mm256_permute2f128_ps::<0x31>(s1, s5),
+                        _mm256_permute2f128_ps::<0x31>(s2, s6),
+                        _mm256_permute2f128_ps::<0x31>(s3, s7),
+                    ];
+                    for (f, v) in columns.into_iter().enumerate() {
+                        _mm256_storeu_ps(dst.add((f0 + f) * ldd + i0), v);
+                    }
+                }
+            }
+            for i in 0..h {
+                for f in if i < h8 { w8 } else { 0 }..w {
+                    *dst.add(f * ldd + i) = *src.add(i * lds + f);
+                }
+            }
+        }
+    }
+
     /// `R` rows of A (value `(i, p)` at `a[i * rs + p * cs]`) times one `kc x NR` panel, into
     /// (or, if `accumulate`, added to) `c` at row stride `ldc`.
     #[allow(clippy::too_many_arguments)]
@@ -983,13 +1258,38 @@ mod tests {
             .collect();
         // B two ways: its rows, and the transpose of its column-major copy (a layer's weight).
         let b_columns: Vec<f32> = (0..k * n).map(|i| b[(i % k) * n + i / k]).collect();
-        let packings = [
+        let mut packings = vec![
             ("rows", Packed::with_layout(MatRef::rows(&b, k, n), layout)),
             (
                 "transposed",
                 Packed::with_layout(MatRef::new(&b_columns, n, k, k, 1).t(), layout),
             ),
         ];
+        if layout == Layout::F32(F32Kernel::Avx2) {
+            // The weight's rows read in place, whole and as two blocks (as q, k and v side by side).
+            let block = |rows: std::ops::Range<usize>| -> (Values, usize) {
+                (
+                    Arc::new(b_columns[rows.start * k..rows.end * k].to_vec()),
+                    rows.len(),
+                )
+            };
+            let in_place = |blocks: Vec<(Values, usize)>| Packed {
+                k,
+                n,
+                data: Data::Rows(
+                    blocks
+                        .into_iter()
+                        .map(|(values, rows)| RowBlock { values, rows })
+                        .collect(),
+                ),
+            };
+            packings.push(("rows in place", in_place(vec![block(0..n)])));
+            let cut = n / 3;
+            packings.push((
+                "rows in place, two blocks",
+                in_place(vec![block(0..cut), block(cut..n)]),
+            ));
+        }
         let (want, scale) = reference(&a, &b, m, n, k);
         let col_scale: Vec<f32> = (0..n).map(|j| 2.0 - j as f32 / n as f32).collect();
         let col_bias: Vec<f32> = (0..n).map(|j| j as f32 / n as f32).collect();
@@ -1061,8 +1361,10 @@ mod tests {
                 (60, 70, 300),
                 (97, 64, 513),
                 (200, 5, 40),
-                // More panels than one task takes.
+                // More panels than one task takes: of B, and of A^T when W is read in place.
                 (30, 600, 40),
+                (600, 30, 40),
+                (300, 100, 700),
             ] {
                 check(m, n, k, layout, 4.0 * k as f64 * f64::from(f32::EPSILON));
             }
@@ -1077,6 +1379,7 @@ mod tests {
             Data::Plain(_) => Layout::Plain,
             Data::F32(kernel, _) => Layout::F32(kernel),
             Data::Bf16(_) => Layout::Bf16,
+            Data::Rows(_) => Layout::F32(F32Kernel::Avx2),
         };
         assert_eq!(got, want);
     }
