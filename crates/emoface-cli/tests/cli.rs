@@ -653,3 +653,47 @@ fn live_takes_raw_pcm_at_any_rate_and_the_neural_engine() {
     assert!(!out.status.success());
     assert!(stderr(&out).contains("--rate"), "{}", stderr(&out));
 }
+
+/// `convert` writes through a temporary file and a rename: the result loads, is an ordinary file
+/// (not the temporary file's private mode), and neither success nor failure leaves a temporary
+/// file behind.
+#[test]
+fn convert_writes_a_loadable_checkpoint_and_no_partial_file() {
+    let model =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../emoface-neural/tests/fixtures/tiny_a.pth");
+    let dir = tempfile::tempdir().unwrap();
+    let out_path = dir.path().join("tiny.safetensors");
+    let out = emoface(&[
+        "convert",
+        model.to_str().unwrap(),
+        out_path.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let info = emoface(&["inspect", out_path.to_str().unwrap()]);
+    assert!(info.status.success(), "{}", stderr(&info));
+    assert!(String::from_utf8_lossy(&info.stdout).contains("safetensors"));
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(names, ["tiny.safetensors"]);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&out_path).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o644, "mode {mode:o}");
+    }
+
+    let missing = dir.path().join("no/such/dir/tiny.safetensors");
+    let out = emoface(&[
+        "convert",
+        model.to_str().unwrap(),
+        missing.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains(&format!("cannot write {}", missing.display())),
+        "{}",
+        stderr(&out)
+    );
+}

@@ -679,7 +679,9 @@ fn f32_tensor(bytes: &[u8], shape: &[usize]) -> candle_core::Result<Tensor> {
     Tensor::from_vec(values, shape, &Device::Cpu)
 }
 
-/// Write tensors with `config` in the metadata, so that the file says its form and sizes.
+/// Write tensors with `config` in the metadata, so that the file says its form and sizes. The
+/// safetensors crate writes a temporary file beside `path` and renames it over `path`, so a process
+/// that has the old file mapped keeps reading it, and a failed write leaves no partial file.
 pub fn save_safetensors(
     tensors: &BTreeMap<&str, Tensor>,
     config: &EmoFaceConfig,
@@ -691,12 +693,19 @@ pub fn save_safetensors(
         .iter()
         .map(|(k, t)| Ok((*k, t.contiguous()?)))
         .collect::<Result<_, NeuralError>>()?;
-    safetensors::tensor::serialize_to_file(data, Some(metadata), path).map_err(|e| {
-        NeuralError::Io {
-            path: path.into(),
-            source: std::io::Error::other(e),
-        }
-    })
+    let err = |source| NeuralError::Write {
+        path: path.into(),
+        source,
+    };
+    safetensors::tensor::serialize_to_file(data, Some(metadata), path)
+        .map_err(|e| err(std::io::Error::other(e)))?;
+    // The temporary file's private mode (0600) would otherwise stay with the checkpoint.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o644)).map_err(err)?;
+    }
+    Ok(())
 }
 
 /// A Hugging Face wav2vec 2.0 model: a directory, or a hub id found in the local hub cache

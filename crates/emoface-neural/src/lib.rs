@@ -42,6 +42,12 @@ pub enum NeuralError {
         #[source]
         source: std::io::Error,
     },
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{}: {detail}", path.display())]
     Format { path: PathBuf, detail: String },
     #[error("checkpoint lacks tensor {0}")]
