@@ -56,7 +56,7 @@ use candle_core::{Device, Tensor};
 use emoface::CONTROL_COUNT;
 use emoface::animation::{FPS, Frame};
 use emoface::audio::{NORMALISE_EPS, SAMPLE_RATE, frame_count, normalise};
-use emoface::emotion::EmotionTrack;
+use emoface::emotion::{EMOTION_COUNT, EmotionTrack};
 use emoface::engine::{EngineError, EngineStream};
 use serde::{Deserialize, Serialize};
 
@@ -276,9 +276,14 @@ impl<'a> NeuralStream<'a> {
         settings: &StreamSettings,
         emotion: EmotionTrack,
     ) -> Result<Self, NeuralError> {
+        let plan = Plan::new(settings, model)?;
+        // A stream's first windows are short, and products of few rows run on packed weights,
+        // which a model reading its weights in place packs on first use (`cpu::packed`): one tiny
+        // forward here packs them now, not during the first hop (0.6 s for the base model).
+        model.forward(&vec![0.0; model.min_samples()], &[[0.0; EMOTION_COUNT]])?;
         Ok(Self {
             model,
-            plan: Plan::new(settings, model)?,
+            plan,
             emotion,
             buffer: Vec::new(),
             offset: 0,

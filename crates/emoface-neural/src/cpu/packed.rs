@@ -139,9 +139,14 @@ enum Data {
     /// Panels of `k / 32` steps, each two 16 x 16 tiles of bf16 pairs.
     Bf16(Vec<u16>),
     /// The weight's own rows, `(n, k)` in blocks one after another, read where they lie by the
-    /// AVX2 kernel, which computes `C^T = W A^T` with A packed per product.
-    Rows(Vec<RowBlock>),
+    /// AVX2 kernel, which computes `C^T = W A^T` with A packed per product; and, made on the first
+    /// product of fewer than [`ROWS_MIN_M`] rows, their AVX2 panels.
+    Rows(Vec<RowBlock>, std::sync::OnceLock<Box<Packed>>),
 }
+
+/// Fewer rows of A than this run on packed panels: `C^T` tiles are 16 frames wide, so a live
+/// stream's short windows (about 20 frames) would waste up to half of each product.
+const ROWS_MIN_M: usize = 48;
 
 /// f32 values that the kernels may read for as long as they keep the handle: a weight's rows in a
 /// mapped checkpoint, or in memory.
@@ -160,7 +165,7 @@ impl std::fmt::Debug for Packed {
             Data::F32(F32Kernel::Avx512, _) => "f32, AVX-512",
             Data::F32(F32Kernel::Avx2, _) => "f32, AVX2",
             Data::Bf16(_) => "bf16",
-            Data::Rows(_) => "f32, AVX2, rows in place",
+            Data::Rows(..) => "f32, AVX2, rows in place",
         };
         write!(f, "Packed({} x {}, {kind})", self.k, self.n)
     }
@@ -205,7 +210,7 @@ impl Packed {
             return Ok(Self {
                 k,
                 n,
-                data: Data::Rows(blocks),
+                data: Data::Rows(blocks, std::sync::OnceLock::new()),
             });
         }
         let w: Vec<f32> = blocks
@@ -499,7 +504,20 @@ pub fn matmul_packed(
         }
         Data::F32(kernel, _) => (F32_STRIPS * kernel.mr(), kernel.nr()),
         Data::Bf16(_) => (MC_AMX, AMX_NR),
-        Data::Rows(ref blocks) => return matmul_rows(dst, lhs, blocks, k, &epilogue, threads),
+        Data::Rows(ref blocks, ref panels) if m < ROWS_MIN_M => {
+            let panels = panels.get_or_init(|| {
+                let w: Vec<f32> = blocks
+                    .iter()
+                    .flat_map(|b| values(&b.values).iter().copied())
+                    .collect();
+                let layout = Layout::F32(F32Kernel::Avx2);
+                Box::new(Packed::with_layout(MatRef::rows(&w, n, k).t(), layout))
+            });
+            return matmul_packed(dst, lhs, panels, epilogue, threads);
+        }
+        Data::Rows(ref blocks, _) => {
+            return matmul_rows(dst, lhs, blocks, k, &epilogue, threads);
+        }
     };
     let panels = n.div_ceil(nr);
     let row_blocks = m.div_ceil(mc);
@@ -713,7 +731,7 @@ impl APack {
                 APack::Bf16(a)
             }
             Data::Plain(_) => unreachable!("plain weights use the gemm crate"),
-            Data::Rows(_) => unreachable!("weights in rows take matmul_rows"),
+            Data::Rows(..) => unreachable!("weights in rows take matmul_rows"),
         }
     }
 }
@@ -1281,6 +1299,7 @@ mod tests {
                         .into_iter()
                         .map(|(values, rows)| RowBlock { values, rows })
                         .collect(),
+                    std::sync::OnceLock::new(),
                 ),
             };
             packings.push(("rows in place", in_place(vec![block(0..n)])));
@@ -1379,7 +1398,7 @@ mod tests {
             Data::Plain(_) => Layout::Plain,
             Data::F32(kernel, _) => Layout::F32(kernel),
             Data::Bf16(_) => Layout::Bf16,
-            Data::Rows(_) => Layout::F32(F32Kernel::Avx2),
+            Data::Rows(..) => Layout::F32(F32Kernel::Avx2),
         };
         assert_eq!(got, want);
     }
