@@ -37,6 +37,10 @@ pub struct EmoFace {
 
 impl EmoFace {
     /// Load a checkpoint (`.pth` or `.safetensors`), checking every tensor; exact f32.
+    ///
+    /// The file is memory-mapped and, on AVX2, the layers' weights are read from it in place
+    /// ([`crate::checkpoint::MappedF32`]): while the model lives, the file must not be rewritten
+    /// in place; replacing it by rename is safe.
     pub fn load(path: &Path) -> Result<Self> {
         Self::load_with(path, Precision::F32)
     }

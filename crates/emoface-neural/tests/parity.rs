@@ -113,6 +113,29 @@ fn safetensors_round_trip_keeps_the_reference_outputs() {
     }
 }
 
+/// A safetensors file whose data starts off a 4-byte boundary (its header one byte longer) cannot
+/// be read in place as f32: its weights are copied, and the outputs are the same.
+#[test]
+fn misaligned_safetensors_data_is_copied_not_read_in_place() {
+    let w = checkpoint::load(&fixture("tiny_a.pth")).unwrap();
+    let config = EmoFace::from_weights(&w).unwrap().config().clone();
+    let dir = tempfile::tempdir().unwrap();
+    let aligned = dir.path().join("aligned.safetensors");
+    checkpoint::save_safetensors(&w.tensors().unwrap(), &config, &aligned).unwrap();
+    let bytes = std::fs::read(&aligned).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut header = bytes[8..8 + n].to_vec();
+    header.push(b' ');
+    let mut shifted = (header.len() as u64).to_le_bytes().to_vec();
+    shifted.extend(&header);
+    shifted.extend(&bytes[8 + n..]);
+    let path = dir.path().join("shifted.safetensors");
+    std::fs::write(&path, shifted).unwrap();
+    assert_eq!((8 + header.len()) % 4, 1, "the data must start misaligned");
+    let model = EmoFace::load(&path).unwrap();
+    check(&model, "tiny_a_outputs.safetensors", Form::Reference);
+}
+
 /// The engine path (Speech, EmotionTrack, normalisation inside) gives the same frames.
 #[test]
 fn engine_matches_for_a_constant_emotion() {
