@@ -13,7 +13,7 @@ use candle_core::{CpuStorage, D, DType, Device, Storage, Tensor};
 
 use crate::NeuralError;
 use crate::checkpoint::Scope;
-use crate::cpu::{self, Epilogue, MatMut, MatRef, Packed, Threads, Values};
+use crate::cpu::{self, Epilogue, MatMut, MatRef, Packed, RowBlock, Threads, Values};
 use crate::regularisation::TrainPass;
 
 pub use crate::cpu::{Activation, Precision};
@@ -55,10 +55,7 @@ fn cpu_tensor(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
 #[derive(Clone)]
 enum Matrix {
     Tensor(Tensor),
-    Rows {
-        blocks: Vec<(Values, usize)>,
-        cols: usize,
-    },
+    Rows { blocks: Vec<RowBlock>, cols: usize },
     Packed(Arc<Packed>),
 }
 
@@ -101,7 +98,7 @@ impl Matrix {
     }
 
     /// The rows as blocks, if they can be read on the CPU: a tensor's copied out.
-    fn rows(&self) -> Option<(Vec<(Values, usize)>, usize)> {
+    fn rows(&self) -> Option<(Vec<RowBlock>, usize)> {
         match self {
             Matrix::Rows { blocks, cols } => Some((blocks.clone(), *cols)),
             Matrix::Tensor(t) => {
@@ -118,12 +115,7 @@ impl Matrix {
         match self {
             Matrix::Tensor(t) => Ok(t.clone()),
             Matrix::Rows { blocks, cols } => {
-                let values: Vec<f32> = blocks
-                    .iter()
-                    .flat_map(|(v, _)| (**v).as_ref().iter().copied())
-                    .collect();
-                let rows = values.len() / cols.max(&1);
-                cpu_tensor(values, rows, *cols)
+                cpu_tensor(cpu::joined(blocks), self.out_dim()?, *cols)
             }
             Matrix::Packed(_) => Err(NeuralError::Config(
                 "a packed weight cannot be changed after loading".into(),

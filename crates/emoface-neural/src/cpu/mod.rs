@@ -216,7 +216,9 @@ pub(crate) use multiversion;
 
 mod packed;
 
-pub use packed::{Epilogue, Packed, Precision, Values, amx_available, matmul_packed};
+pub use packed::{
+    Epilogue, Packed, Precision, RowBlock, Values, amx_available, joined, matmul_packed,
+};
 
 /// The non-linearity after a layer, fused into its product's [`Epilogue`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -152,10 +152,15 @@ const ROWS_MIN_M: usize = 48;
 /// mapped checkpoint, or in memory.
 pub type Values = Arc<dyn AsRef<[f32]> + Send + Sync>;
 
-/// Consecutive rows of a weight, `rows x k` values.
-struct RowBlock {
-    values: Values,
-    rows: usize,
+/// Consecutive rows of a weight: `rows x k` values, and `rows`.
+pub type RowBlock = (Values, usize);
+
+/// Blocks of rows copied out one after another: the weight as one row-major matrix.
+pub fn joined(blocks: &[RowBlock]) -> Vec<f32> {
+    blocks
+        .iter()
+        .flat_map(|(v, _)| values(v).iter().copied())
+        .collect()
 }
 
 impl std::fmt::Debug for Packed {
@@ -191,7 +196,7 @@ impl Packed {
     /// k` values, in order. In f32 on AVX2 the kernel reads them where they lie (a mapped
     /// checkpoint's pages: nothing is copied at load); any other kernel packs a copy.
     pub fn from_rows(
-        blocks: Vec<(Values, usize)>,
+        blocks: Vec<RowBlock>,
         k: usize,
         precision: Precision,
     ) -> Result<Self, String> {
@@ -203,21 +208,13 @@ impl Packed {
         }
         let n = blocks.iter().map(|(_, rows)| rows).sum();
         if precision == Precision::F32 && F32Kernel::fastest().is_some_and(F32Kernel::reads_rows) {
-            let blocks = blocks
-                .into_iter()
-                .map(|(values, rows)| RowBlock { values, rows })
-                .collect();
             return Ok(Self {
                 k,
                 n,
                 data: Data::Rows(blocks, std::sync::OnceLock::new()),
             });
         }
-        let w: Vec<f32> = blocks
-            .iter()
-            .flat_map(|(v, _)| values(v).iter().copied())
-            .collect();
-        Self::new(MatRef::rows(&w, n, k).t(), precision)
+        Self::new(MatRef::rows(&joined(&blocks), n, k).t(), precision)
     }
 
     /// Pack `b` in `layout`, which this CPU must run: the kernels rely on it.
@@ -288,6 +285,8 @@ fn f32_panels(b: MatRef<'_>, nr: usize, d: &mut [f32], threads: Threads) {
     let at = |i: usize, j: usize| b.data[i * b.rs + j * b.cs];
     let fill = |(p, panel): (usize, &mut [f32])| {
         let cols = nr.min(n - p * nr);
+        // A layer's weight (or, per product, the activations) is B transposed: each panel is a
+        // transpose of `cols` contiguous rows. The f32 kernels run only where AVX2 does.
         #[cfg(target_arch = "x86_64")]
         if b.rs == 1 && std::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 is present; the view (checked when built) holds `cols` columns of `k`
@@ -310,26 +309,11 @@ fn f32_panels(b: MatRef<'_>, nr: usize, d: &mut [f32], threads: Threads) {
             }
             return;
         }
-        if b.rs == 1 {
-            // A layer's weight is B transposed: each column of the panel is a contiguous row of
-            // the weight. Writing the panel in order, each step reads the next value of every row,
-            // from lines already in L1.
-            let rows: Vec<&[f32]> = (0..cols)
-                .map(|j| &b.data[(p * nr + j) * b.cs..][..k])
-                .collect();
-            for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
-                for (v, row) in step.iter_mut().zip(&rows) {
-                    *v = row[q];
-                }
-                step[cols..].fill(0.0);
+        for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
+            for (j, v) in step[..cols].iter_mut().enumerate() {
+                *v = at(q, p * nr + j);
             }
-        } else {
-            for (q, step) in panel.chunks_exact_mut(nr).enumerate() {
-                for (j, v) in step[..cols].iter_mut().enumerate() {
-                    *v = at(q, p * nr + j);
-                }
-                step[cols..].fill(0.0);
-            }
+            step[cols..].fill(0.0);
         }
     };
     match threads {
@@ -506,10 +490,7 @@ pub fn matmul_packed(
         Data::Bf16(_) => (MC_AMX, AMX_NR),
         Data::Rows(ref blocks, ref panels) if m < ROWS_MIN_M => {
             let panels = panels.get_or_init(|| {
-                let w: Vec<f32> = blocks
-                    .iter()
-                    .flat_map(|b| values(&b.values).iter().copied())
-                    .collect();
+                let w = joined(blocks);
                 let layout = Layout::F32(F32Kernel::Avx2);
                 Box::new(Packed::with_layout(MatRef::rows(&w, n, k).t(), layout))
             });
@@ -623,11 +604,11 @@ fn matmul_rows(
     // (block, first row in it, first column of C, rows)
     let mut strips = Vec::new();
     let mut col = 0;
-    for (i, b) in blocks.iter().enumerate() {
-        for r in (0..b.rows).step_by(mc) {
-            strips.push((i, r, col + r, mc.min(b.rows - r)));
+    for (i, &(_, rows)) in blocks.iter().enumerate() {
+        for r in (0..rows).step_by(mc) {
+            strips.push((i, r, col + r, mc.min(rows - r)));
         }
-        col += b.rows;
+        col += rows;
     }
     let groups = (16 * workers)
         .div_ceil(strips.len().max(1))
@@ -645,7 +626,7 @@ fn matmul_rows(
         let p1 = (p0 + per).min(panels);
         let width = (p1 - p0) * nr;
         let frames = width.min(m - p0 * nr);
-        let w = &values(&blocks[block].values)[r * k..(r + h) * k];
+        let w = &values(&blocks[block].0)[r * k..(r + h) * k];
         let mut ct = vec![0f32; h * width];
         block_f32(
             kernel,
@@ -1053,9 +1034,9 @@ mod avx2 {
 
     const NR: usize = super::F32Kernel::Avx2.nr();
 
-    /// `dst[f * ldd + i] = src[i * lds + f]` for `i < h`, `f < w`: a tile of `C^T` into `C`, in
-    /// blocks of 8 x 8 transposed in registers (a value at a time, the copy cost a tenth of a
-    /// 1 s clip's products).
+    /// `dst[f * ldd + i] = src[i * lds + f]` for `i < h`, `f < w` (a tile of `C^T` into `C`, rows
+    /// into panels), in blocks of 8 x 8 transposed in registers: copied a value at a time, the
+    /// transposes cost 5-10% of the products.
     ///
     /// # Safety
     /// `src` must hold `h` rows of `w` values at stride `lds`, and `dst` `w` rows of `h` at stride
@@ -1285,22 +1266,16 @@ mod tests {
         ];
         if layout == Layout::F32(F32Kernel::Avx2) {
             // The weight's rows read in place, whole and as two blocks (as q, k and v side by side).
-            let block = |rows: std::ops::Range<usize>| -> (Values, usize) {
+            let block = |rows: std::ops::Range<usize>| -> RowBlock {
                 (
                     Arc::new(b_columns[rows.start * k..rows.end * k].to_vec()),
                     rows.len(),
                 )
             };
-            let in_place = |blocks: Vec<(Values, usize)>| Packed {
+            let in_place = |blocks: Vec<RowBlock>| Packed {
                 k,
                 n,
-                data: Data::Rows(
-                    blocks
-                        .into_iter()
-                        .map(|(values, rows)| RowBlock { values, rows })
-                        .collect(),
-                    std::sync::OnceLock::new(),
-                ),
+                data: Data::Rows(blocks, std::sync::OnceLock::new()),
             };
             packings.push(("rows in place", in_place(vec![block(0..n)])));
             let cut = n / 3;
