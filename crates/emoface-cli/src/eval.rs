@@ -120,7 +120,12 @@ fn engine(model: &Path) -> Result<Box<dyn Engine>> {
     if model == Path::new(ACOUSTIC) {
         return Ok(Box::new(AcousticEngine::new(AcousticSettings::default())?));
     }
-    crate::model::neural_engine(model, LongAudio::Auto, emoface_neural::Precision::F32)
+    crate::model::neural_engine(
+        model,
+        LongAudio::Auto,
+        emoface_neural::Precision::F32,
+        &emoface_neural::Device::Cpu,
+    )
 }
 
 fn write_table(

@@ -14,7 +14,7 @@ use emoface::{EmotionLevel, EmotionTrack};
 use emoface_neural::{EmoFace, LongAudio, NeuralEngine, StreamSettings};
 use emoface_server::Limits;
 
-use crate::model::PrecisionArg;
+use crate::model::{DeviceArg, PrecisionArg};
 use crate::post_args::PostArgs;
 
 /// `serve` and `live` flags that select the neural engine and set its stream.
@@ -37,6 +37,8 @@ pub struct StreamModelArgs {
     /// Seconds of audio past a hop's last frame that its window waits for [default: 0].
     #[arg(long, requires = "model", value_name = "SECONDS")]
     lookahead_s: Option<f64>,
+    #[command(flatten)]
+    device: DeviceArg,
 }
 
 impl StreamModelArgs {
@@ -45,7 +47,7 @@ impl StreamModelArgs {
         let Some(path) = &self.model else {
             return Ok(Box::new(AcousticEngine::default()));
         };
-        let model = EmoFace::load_with(path, self.precision.into())
+        let model = EmoFace::load_on(path, self.precision.into(), &self.device.device()?)
             .with_context(|| format!("{}", path.display()))?;
         let defaults = StreamSettings::for_precision(model.precision());
         let settings = StreamSettings {

@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use emoface::engine::Engine;
 use emoface_neural::checkpoint::{self, Source, Weights};
 use emoface_neural::engine::DEFAULT_OVERLAP_S;
-use emoface_neural::{Decoder, EmoFace, Form, LongAudio, NeuralEngine, Precision};
+use emoface_neural::{Decoder, Device, EmoFace, Form, LongAudio, NeuralEngine, Precision};
 
 /// `animate` flags that select and tune the neural engine.
 #[derive(Args)]
@@ -30,6 +30,28 @@ pub struct ModelArgs {
     /// here, within about 0.02 of f32; see the README).
     #[arg(long, requires = "model", value_enum, default_value_t = PrecisionArg::F32)]
     precision: PrecisionArg,
+    #[command(flatten)]
+    device: DeviceArg,
+}
+
+/// `--device`, for the commands that run the neural engine.
+#[derive(Args)]
+pub struct DeviceArg {
+    /// Where the network runs: cpu, or cuda (cuda:N for device N) in a build with `--features
+    /// cuda`, in f32.
+    #[arg(
+        long = "device",
+        requires = "model",
+        default_value = "cpu",
+        value_name = "DEVICE"
+    )]
+    name: String,
+}
+
+impl DeviceArg {
+    pub fn device(&self) -> Result<Device> {
+        Ok(emoface_neural::parse_device(&self.name)?)
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -60,7 +82,7 @@ pub fn engine(args: &ModelArgs) -> Result<Option<Box<dyn Engine>>> {
         },
         (false, None) => LongAudio::Auto,
     };
-    neural_engine(path, long, args.precision.into()).map(Some)
+    neural_engine(path, long, args.precision.into(), &args.device.device()?).map(Some)
 }
 
 /// The neural engine of a checkpoint: what `--model` means for `animate`, `eval` and `batch`.
@@ -68,8 +90,9 @@ pub fn neural_engine(
     path: &Path,
     long: LongAudio,
     precision: Precision,
+    device: &Device,
 ) -> Result<Box<dyn Engine>> {
-    let weights = load(path)?;
+    let weights = load(path)?.on(device);
     let model = EmoFace::from_weights_with(&weights, precision)
         .with_context(|| format!("{}", path.display()))?;
     Ok(Box::new(NeuralEngine::new(model, long)?))

@@ -273,6 +273,7 @@ pub fn batch_engine(model: Option<&Path>) -> std::result::Result<Box<dyn Engine>
             path,
             emoface_neural::LongAudio::Auto,
             emoface_neural::Precision::F32,
+            &emoface_neural::Device::Cpu,
         )
         .map_err(|e| format!("{}: cannot load the neural engine: {e:#}", path.display())),
     }

@@ -291,6 +291,29 @@ fn assert_fails(args: &[&str], output: &Path, expect: &str) {
 }
 
 #[test]
+fn a_device_this_build_cannot_use_is_one_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.txt");
+    let o = out.to_str().unwrap();
+    let audio = fixture("speech/speech_16k.wav");
+    let a = audio.to_str().unwrap();
+    let model =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../emoface-neural/tests/fixtures/tiny_a.pth");
+    let m = model.to_str().unwrap();
+    assert_fails(
+        &["animate", a, "--model", m, "--device", "gpu", "-o", o],
+        &out,
+        "expected cpu, cuda or cuda:N",
+    );
+    #[cfg(not(feature = "cuda"))]
+    assert_fails(
+        &["animate", a, "--model", m, "--device", "cuda:1", "-o", o],
+        &out,
+        "build it with `--features cuda`",
+    );
+}
+
+#[test]
 fn bad_audio_gives_one_clear_error_and_no_output_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.txt");

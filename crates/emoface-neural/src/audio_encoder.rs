@@ -104,7 +104,7 @@ impl FeatureExtractor {
             match layer0.forward_cpu(span, Epilogue::NONE, Threads::All) {
                 Some(y) => cpu::column_moments(&y, &mut moments.sum, &mut moments.sq),
                 None => {
-                    let y = layer0.forward_act(&column(span)?, Activation::None)?;
+                    let y = layer0.forward_act(&self.column(span)?, Activation::None)?;
                     column_moments(&y, &mut moments.sum, &mut moments.sq)?;
                 }
             }
@@ -145,14 +145,15 @@ impl FeatureExtractor {
         if self.convs.iter().all(Conv::is_packed) {
             return self.forward_cpu(samples, frames, &mean, &inv_std);
         }
-        let mean = Tensor::from_vec(mean, c0, &Device::Cpu)?;
-        let scale = Tensor::from_vec(inv_std, c0, &Device::Cpu)?.mul(&self.norm_w)?;
+        let device = self.norm_w.device();
+        let mean = Tensor::from_vec(mean, c0, device)?;
+        let scale = Tensor::from_vec(inv_std, c0, device)?.mul(&self.norm_w)?;
         let layer0 = &self.convs[0];
         let mut out = Vec::with_capacity(frames.div_ceil(CONV_CHUNK));
         for j0 in (0..frames).step_by(CONV_CHUNK) {
             let j1 = (j0 + CONV_CHUNK).min(frames);
             let span = &samples[j0 * hop..(j1 - 1) * hop + field];
-            let x = layer0.forward_act(&column(span)?, Activation::None)?;
+            let x = layer0.forward_act(&self.column(span)?, Activation::None)?;
             let mut x = channel_norm_gelu(&x, &mean, &scale, &self.norm_b)?;
             for conv in &self.convs[1..] {
                 x = conv.forward_act(&x, Activation::Gelu)?;
@@ -215,6 +216,15 @@ impl FeatureExtractor {
         Ok(Tensor::from_vec(out, (frames, c), &Device::Cpu)?)
     }
 
+    /// Samples as a `(N, 1)` time-major column on the weights' device, layer 0's input.
+    fn column(&self, span: &[f32]) -> Result<Tensor> {
+        Ok(Tensor::from_slice(
+            span,
+            (span.len(), 1),
+            self.norm_w.device(),
+        )?)
+    }
+
     /// Samples one output frame sees.
     pub fn receptive_field(&self) -> usize {
         self.convs
@@ -240,11 +250,6 @@ pub struct Layer0Moments {
 
 /// Layer 0's GroupNorm epsilon (torch's default), for normalised samples.
 pub const GROUP_NORM_EPS: f64 = 1e-5;
-
-/// Samples as a `(N, 1)` time-major column, layer 0's input.
-fn column(span: &[f32]) -> Result<Tensor> {
-    Ok(Tensor::from_slice(span, (span.len(), 1), &Device::Cpu)?)
-}
 
 /// Output frames of the conv stack per chunk (20 s): large GEMMs, bounded memory.
 const CONV_CHUNK: usize = 1000;

@@ -43,6 +43,8 @@ pub struct Weights {
     pub config: Option<EmoFaceConfig>,
     /// True when the positional conv came in the `weight_g`/`weight_v` layout.
     pub legacy_weight_norm: bool,
+    /// Where [`Weights::get`] puts tensors ([`Weights::on`]); `None` leaves them where they are.
+    device: Option<Device>,
 }
 
 /// A tensor as a checkpoint holds it.
@@ -155,6 +157,28 @@ impl Weights {
             source,
             config,
             legacy_weight_norm,
+            device: None,
+        })
+    }
+
+    /// The same weights, handed out on `device`: a model built from them runs there (on CUDA, on
+    /// candle's ops). Off the CPU nothing is read in place ([`Weights::get_mapped`] is `None`).
+    pub fn on(self, device: &Device) -> Self {
+        Self {
+            device: Some(device.clone()),
+            ..self
+        }
+    }
+
+    /// The device [`Weights::on`] set, if any.
+    pub fn device(&self) -> Option<&Device> {
+        self.device.as_ref()
+    }
+
+    fn placed(&self, t: Tensor) -> Result<Tensor, NeuralError> {
+        Ok(match &self.device {
+            Some(d) => t.to_device(d)?,
+            None => t,
         })
     }
 
@@ -182,7 +206,7 @@ impl Weights {
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor, NeuralError> {
         let t = self.get_shape(name, shape)?;
         self.used.borrow_mut().insert(name.to_string());
-        Ok(t.tensor()?)
+        self.placed(t.tensor()?)
     }
 
     /// The stored tensor `name`, which must have `shape`.
@@ -211,6 +235,9 @@ impl Weights {
         let Some(Stored::Mapped { map, bytes, .. }) = self.tensors.get(name) else {
             return Ok(None);
         };
+        if self.device.as_ref().is_some_and(|d| !d.is_cpu()) {
+            return Ok(None);
+        }
         let aligned = map[bytes.clone()].as_ptr().cast::<f32>().is_aligned();
         if !aligned || cfg!(target_endian = "big") {
             return Ok(None);
@@ -229,7 +256,7 @@ impl Weights {
             return Ok(None);
         };
         self.used.borrow_mut().insert(name.to_string());
-        Ok(Some(t.tensor()?))
+        Ok(Some(self.placed(t.tensor()?)?))
     }
 
     /// Fails naming the tensors nothing asked for.

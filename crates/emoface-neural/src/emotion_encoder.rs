@@ -4,7 +4,7 @@
 //! [`emoface::EmotionTrack`]. A one-hot weight gives the reference vector exactly; mixing after the
 //! MLP keeps the added vector linear in the weights, so a smooth timeline moves the face smoothly.
 
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use emoface::emotion::EmotionWeights;
 
 use crate::NeuralError;
@@ -34,7 +34,7 @@ impl EmotionEncoder {
     /// `(T, d_model)`: each frame's blend of the emotion vectors.
     pub fn forward(&self, weights: &[EmotionWeights]) -> Result<Tensor> {
         let flat: Vec<f32> = weights.iter().flatten().copied().collect();
-        let w = Tensor::from_vec(flat, (weights.len(), EMOTIONS), &Device::Cpu)?;
+        let w = Tensor::from_vec(flat, (weights.len(), EMOTIONS), self.vectors.device())?;
         Ok(w.matmul(&self.vectors)?)
     }
 }

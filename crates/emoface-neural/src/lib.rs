@@ -4,15 +4,16 @@
 //! [`audio_encoder`] (`audio_encoder.*`, wav2vec 2.0), [`emotion_encoder`] (`embed`, `emotion.*`),
 //! [`audio2rig`] (`encoder.*`, both forms), [`model`] (the forward that joins them with `in_fn`,
 //! `pos_encoder` and `out_fn`), [`regularisation`] (dropout, LayerDrop and SpecAugment in
-//! training), [`checkpoint`] (reading and writing), [`config`] (sizes and form),
-//! [`engine`] (the [`emoface::engine::Engine`], with exact and windowed long-audio paths) and
-//! [`stream`] (the engine on a live stream, with a windowed audio encoder).
+//! training), [`checkpoint`] (reading and writing), [`config`] (sizes and form), [`device`]
+//! (CPU or CUDA), [`engine`] (the [`emoface::engine::Engine`], with exact and windowed long-audio
+//! paths) and [`stream`] (the engine on a live stream, with a windowed audio encoder).
 
 pub mod audio2rig;
 pub mod audio_encoder;
 pub mod checkpoint;
 pub mod config;
 mod cpu;
+pub mod device;
 pub mod emotion_encoder;
 pub mod engine;
 pub mod model;
@@ -27,7 +28,9 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
+pub use candle_core::Device;
 pub use config::{Decoder, EmoFaceConfig, Form, Wav2Vec2Config};
+pub use device::parse_device;
 pub use engine::{LongAudio, NeuralEngine};
 pub use model::EmoFace;
 pub use regularisation::{Regularisation, TrainPass};
@@ -66,6 +69,8 @@ pub enum NeuralError {
     StreamSettings(String),
     #[error("clip of {samples} samples is shorter than the {min} (at 16 kHz) the network needs")]
     TooShort { samples: usize, min: usize },
+    #[error("device {name:?}: {detail}")]
+    Device { name: String, detail: String },
     #[error("tensor computation failed: {0}")]
     Candle(#[from] candle_core::Error),
 }

@@ -26,6 +26,7 @@ type Result<T> = std::result::Result<T, NeuralError>;
 pub struct EmoFace {
     config: EmoFaceConfig,
     precision: Precision,
+    device: Device,
     audio_encoder: Wav2Vec2,
     in_fn: Linear,
     /// `pos_encoder.pe` rows as stored (`(max_len, 1, d)` in the reference), if the file has them.
@@ -50,6 +51,12 @@ impl EmoFace {
         Self::from_weights_with(&checkpoint::load(path)?, precision)
     }
 
+    /// [`EmoFace::load_with`] onto `device` ([`crate::parse_device`]): a CUDA model holds its
+    /// weights there and runs on candle's ops, in f32.
+    pub fn load_on(path: &Path, precision: Precision, device: &Device) -> Result<Self> {
+        Self::from_weights_with(&checkpoint::load(path)?.on(device), precision)
+    }
+
     /// Build from weights; the config is the one they record, else inferred from their shapes.
     pub fn from_weights(w: &Weights) -> Result<Self> {
         Self::from_weights_with(w, Precision::F32)
@@ -66,9 +73,16 @@ impl EmoFace {
     /// Build with an explicit config (e.g. to read reference weights as the intended form).
     ///
     /// On the CPU the weights are packed for this crate's kernels (see `cpu`); weights that
-    /// track gradients, or live on another device, stay candle tensors and run on candle's ops.
+    /// track gradients, or live on another device ([`Weights::on`]), stay candle tensors and run on
+    /// candle's ops there.
     pub fn with_config(w: &Weights, config: EmoFaceConfig, precision: Precision) -> Result<Self> {
         config.validate()?;
+        let device = w.device().cloned().unwrap_or(Device::Cpu);
+        if !device.is_cpu() && precision != Precision::F32 {
+            return Err(NeuralError::Config(
+                "bf16 runs only on the CPU, with Intel AMX; on CUDA the network runs in f32".into(),
+            ));
+        }
         let root = w.pp("");
         let c = &config;
         let h = c.audio.hidden_size;
@@ -94,6 +108,7 @@ impl EmoFace {
             out_fn: Linear::load(&root.pp("out_fn"), d, CONTROLS)?.pack(precision)?,
             config,
             precision,
+            device,
         };
         w.finish()?;
         Ok(model)
@@ -105,6 +120,11 @@ impl EmoFace {
 
     pub fn precision(&self) -> Precision {
         self.precision
+    }
+
+    /// Where the network runs; [`EmoFace::forward`]'s output lives there.
+    pub fn device(&self) -> &Device {
+        &self.device
     }
 
     /// Fewest samples the conv stack accepts (400 at 16 kHz, 25 ms, for the base stack).
@@ -177,6 +197,7 @@ impl EmoFace {
         mut train: Option<&mut TrainPass>,
     ) -> Result<Tensor> {
         let t = features.dim(0)?;
+        let features = &features.to_device(&self.device)?;
         if rows.start >= rows.end || rows.end > t || weights.len() != t {
             return Err(NeuralError::Config(format!(
                 "rows {rows:?} of {t} features with {} emotion weights",
@@ -246,14 +267,14 @@ impl EmoFace {
             rows.push(pe.narrow(0, from, split - from)?);
         }
         if to > split {
-            rows.push(sinusoid(split, to, d)?);
+            rows.push(sinusoid(split, to, d, &self.device)?);
         }
         Ok(Tensor::cat(&rows, 0)?)
     }
 }
 
 /// The positional buffer as torch builds it, in f32: `PE(p, 2i) = sin(p * exp(2i * -ln(1e4) / d))`.
-fn sinusoid(from: usize, to: usize, d: usize) -> Result<Tensor> {
+fn sinusoid(from: usize, to: usize, d: usize, device: &Device) -> Result<Tensor> {
     let k = (-(10000f64.ln()) / d as f64) as f32;
     let div: Vec<f32> = (0..d).step_by(2).map(|i| (i as f32 * k).exp()).collect();
     let mut pe = vec![0f32; (to - from) * d];
@@ -266,11 +287,12 @@ fn sinusoid(from: usize, to: usize, d: usize) -> Result<Tensor> {
             }
         }
     }
-    Ok(Tensor::from_vec(pe, (to - from, d), &Device::Cpu)?)
+    Ok(Tensor::from_vec(pe, (to - from, d), device)?)
 }
 
 /// `F.interpolate(mode="linear", align_corners=True)` along time, `(L, C)` to `(T, C)`, in f32 as
-/// torch computes it.
+/// torch computes it (on the host: it is a small part of the work; the result goes back to `x`'s
+/// device).
 pub fn interpolate_align_corners(x: &Tensor, t: usize) -> Result<Tensor> {
     let (l, c) = x.dims2()?;
     let src = x.flatten_all()?.to_vec1::<f32>()?;
@@ -291,5 +313,5 @@ pub fn interpolate_align_corners(x: &Tensor, t: usize) -> Result<Tensor> {
             *o = lambda0 * a + lambda1 * b;
         }
     }
-    Ok(Tensor::from_vec(out, (t, c), &Device::Cpu)?)
+    Ok(Tensor::from_vec(out, (t, c), x.device())?)
 }

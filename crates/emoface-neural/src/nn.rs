@@ -348,7 +348,7 @@ pub fn attention(qkv: &Tensor, heads: usize, precision: Precision) -> Result<Ten
     if let Some(y) = on_cpu(&[&qkv], |s| cpu::attention(s[0], t, heads, hd, precision)) {
         return cpu_tensor(y.map_err(NeuralError::Config)?, t, width);
     }
-    attention_ops(&qkv, heads, Ok)
+    attention_ops(&qkv, heads, ops_block(t), Ok)
 }
 
 /// [`attention`] in training, with dropout of probability `p` on the attention probabilities (as
@@ -363,24 +363,41 @@ pub fn attention_train(
     if p == 0.0 {
         return attention(qkv, heads, precision);
     }
-    attention_ops(&qkv.contiguous()?, heads, |probs| train.dropout(&probs, p))
+    let t = qkv.dim(0)?;
+    attention_ops(&qkv.contiguous()?, heads, ops_block(t), |probs| {
+        train.dropout(&probs, p)
+    })
 }
 
-/// [`attention`] on candle's differentiable ops, `probs` applied to each head's probabilities.
+/// Queries per block of [`attention_ops`] over `t` frames: at most 2^24 scores (64 MB) at once,
+/// however long the clip.
+fn ops_block(t: usize) -> usize {
+    ((1 << 24) / t.max(1)).max(1)
+}
+
+/// [`attention`] on candle's differentiable ops, `probs` applied to each head's probabilities,
+/// `block` queries at a time.
 fn attention_ops(
     qkv: &Tensor,
     heads: usize,
+    block: usize,
     mut probs: impl FnMut(Tensor) -> Result<Tensor>,
 ) -> Result<Tensor> {
-    let (_, width3) = qkv.dims2()?;
+    let (t, width3) = qkv.dims2()?;
     let width = width3 / 3;
     let hd = width / heads;
     let mut out = Vec::with_capacity(heads);
     for h in 0..heads {
-        let part = |i: usize| qkv.narrow(1, i * width + h * hd, hd);
-        let scores = part(0)?.matmul(&part(1)?.t()?)?;
-        let p = probs(candle_nn::ops::softmax(&scores, D::Minus1)?)?;
-        out.push(p.matmul(&part(2)?)?);
+        // Contiguous: cuBLAS takes no row stride wider than a row.
+        let part = |i: usize| qkv.narrow(1, i * width + h * hd, hd)?.contiguous();
+        let (q, k, v) = (part(0)?, part(1)?.t()?, part(2)?);
+        let mut rows = Vec::with_capacity(t.div_ceil(block));
+        for r in (0..t).step_by(block) {
+            let scores = q.narrow(0, r, block.min(t - r))?.matmul(&k)?;
+            let p = probs(candle_nn::ops::softmax(&scores, D::Minus1)?)?;
+            rows.push(p.matmul(&v)?);
+        }
+        out.push(Tensor::cat(&rows, 0)?);
     }
     Ok(Tensor::cat(&out, D::Minus1)?)
 }
@@ -598,9 +615,48 @@ pub fn channel_norm_gelu(
         .gelu_erf()?)
 }
 
-/// Adds the per-column sums and sums of squares of `(rows, C)` `x` to `sum` and `sq`, in f64.
+/// Adds the per-column sums and sums of squares of `(rows, C)` `x` to `sum` and `sq`, in f64,
+/// reduced where `x` lives (only `2 C` values come back from a GPU).
 pub fn column_moments(x: &Tensor, sum: &mut [f64], sq: &mut [f64]) -> Result<()> {
-    let v = x.flatten_all()?.to_vec1::<f32>()?;
-    cpu::column_moments(&v, sum, sq);
-    Ok(())
+    let x = x.to_dtype(DType::F64)?;
+    let add = |acc: &mut [f64], t: Tensor| -> Result<()> {
+        for (a, v) in acc.iter_mut().zip(t.to_vec1::<f64>()?) {
+            *a += v;
+        }
+        Ok(())
+    };
+    add(sum, x.sum(0)?)?;
+    add(sq, x.sqr()?.sum(0)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blocked attention of candle's ops (CUDA's, training's) against this crate's CPU kernel
+    /// on the same `[q | k | v]`, for blocks that split the queries evenly, raggedly, or not at all.
+    #[test]
+    fn blocked_attention_on_ops_matches_the_cpu_kernel() {
+        let (t, heads, hd) = (37, 3, 4);
+        let width = heads * hd;
+        let values: Vec<f32> = (0..t * 3 * width)
+            .map(|i| ((i as f32 * 0.37).sin() * 1.5).fract())
+            .collect();
+        let qkv = cpu_tensor(values, t, 3 * width).unwrap();
+        let kernel = attention(&qkv, heads, Precision::F32).unwrap();
+        for block in [1, 5, 36, 37, 100] {
+            let ops = attention_ops(&qkv, heads, block, Ok).unwrap();
+            let d: f32 = (ops - &kernel)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar()
+                .unwrap();
+            assert!(d < 1e-5, "block {block}: max abs diff {d}");
+        }
+        assert_eq!(ops_block(1 << 20), 16);
+        assert_eq!(ops_block(1 << 30), 1);
+    }
 }

@@ -52,7 +52,7 @@
 
 use std::ops::Range;
 
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use emoface::CONTROL_COUNT;
 use emoface::animation::{FPS, Frame};
 use emoface::audio::{NORMALISE_EPS, SAMPLE_RATE, frame_count, normalise};
@@ -508,7 +508,7 @@ fn run_window(
             *o = lambda0 * a + lambda1 * b;
         }
     }
-    let features = Tensor::from_vec(features, (end - first, channels), &Device::Cpu)?;
+    let features = Tensor::from_vec(features, (end - first, channels), model.device())?;
     let weights: Vec<_> = (first..end)
         .map(|g| emotion.weights_at(g as f64 / f64::from(FPS)))
         .collect();
