@@ -9,6 +9,8 @@
 //! [`crate::nn`] calls these for f32 CPU tensors that track no gradient, and candle's own ops
 //! otherwise (CUDA, training).
 
+use std::cell::Cell;
+
 use gemm::Parallelism;
 use rayon::prelude::*;
 
@@ -172,6 +174,33 @@ pub fn zeroed<T: Copy + Default>(n: usize) -> Vec<T> {
         }
     }
     v
+}
+
+/// A buffer each thread keeps between calls of [`with_buffer`].
+pub(crate) type Buffer = std::thread::LocalKey<Cell<Vec<f32>>>;
+
+thread_local! {
+    /// The scratch of one task: a tile of a product, a block of attention scores.
+    pub(crate) static SCRATCH: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
+
+/// `f` on `n` values of this thread's `buffer`, which keeps its memory from call to call: a fresh
+/// buffer per task was zeroed each time. The values are what an earlier call left, so `f` must
+/// write before it reads. The buffer is taken, not
+/// borrowed: a call nested in `f` (a rayon thread running another task while it waits) gets one of
+/// its own.
+pub(crate) fn with_buffer<R>(
+    buffer: &'static Buffer,
+    n: usize,
+    f: impl FnOnce(&mut [f32]) -> R,
+) -> R {
+    let mut v = buffer.take();
+    if v.len() < n {
+        v.resize(n, 0.0);
+    }
+    let r = f(&mut v[..n]);
+    buffer.set(v);
+    r
 }
 
 /// Rows handed to one task by the row-wise kernels.
@@ -454,26 +483,22 @@ pub fn attention(
         .map(|&(h, start)| {
             let len = QUERY_BLOCK.min(t - start);
             let q = MatRef::new(&qkv[start * 3 * w + h * hd..], len, hd, 3 * w, 1);
-            let mut scores = vec![0f32; len * t];
             let mut out = vec![0f32; len * hd];
             let (keys, values) = &packed[h];
             let one = Threads::One;
-            matmul_packed(
-                MatMut::rows(&mut scores, len, t),
-                q,
-                keys,
-                Epilogue::NONE,
-                one,
-            );
-            softmax_rows(&mut scores, t);
-            let p_mat = MatRef::rows(&scores, len, t);
-            matmul_packed(
-                MatMut::rows(&mut out, len, hd),
-                p_mat,
-                values,
-                Epilogue::NONE,
-                one,
-            );
+            // The products overwrite what they write: the scores need no zeroing.
+            with_buffer(&SCRATCH, len * t, |scores| {
+                matmul_packed(MatMut::rows(scores, len, t), q, keys, Epilogue::NONE, one);
+                softmax_rows(scores, t);
+                let p_mat = MatRef::rows(scores, len, t);
+                matmul_packed(
+                    MatMut::rows(&mut out, len, hd),
+                    p_mat,
+                    values,
+                    Epilogue::NONE,
+                    one,
+                );
+            });
             out
         })
         .collect();

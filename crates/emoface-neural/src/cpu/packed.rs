@@ -29,7 +29,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::{Activation, MatMut, MatRef, Threads};
+use super::{Activation, MatMut, MatRef, SCRATCH, Threads, with_buffer};
 
 /// Columns per bf16 panel: two AMX tiles of 16.
 const AMX_NR: usize = 32;
@@ -597,70 +597,71 @@ fn matmul_rows(
     let mc = n
         .div_ceil((16 * workers).div_ceil(min_groups))
         .next_multiple_of(mr);
-    // Taken, not borrowed: a rayon thread waiting on this product may run another one meanwhile.
-    let mut buf = PANELS.take();
-    buf.resize(buf.len().max(panels * k * nr), 0.0);
-    f32_panels(lhs.t(), nr, &mut buf[..panels * k * nr], threads);
-    // (block, first row in it, first column of C, rows)
-    let mut strips = Vec::new();
-    let mut col = 0;
-    for (i, &(_, rows)) in blocks.iter().enumerate() {
-        for r in (0..rows).step_by(mc) {
-            strips.push((i, r, col + r, mc.min(rows - r)));
+    // The panels live as long as the product; the tasks run inside.
+    with_buffer(&PANELS, panels * k * nr, |at| {
+        f32_panels(lhs.t(), nr, at, threads);
+        // (block, first row in it, first column of C, rows)
+        let mut strips = Vec::new();
+        let mut col = 0;
+        for (i, &(_, rows)) in blocks.iter().enumerate() {
+            for r in (0..rows).step_by(mc) {
+                strips.push((i, r, col + r, mc.min(rows - r)));
+            }
+            col += rows;
         }
-        col += rows;
-    }
-    let groups = (16 * workers)
-        .div_ceil(strips.len().max(1))
-        .max(min_groups)
-        .clamp(1, panels);
-    let per = panels.div_ceil(groups);
-    let tasks: Vec<_> = strips
-        .iter()
-        .flat_map(|&s| (0..panels).step_by(per).map(move |p| (s, p)))
-        .collect();
-    let out = Out(dst.data.as_mut_ptr());
-    let rs = dst.rs;
-    let at = &buf[..];
-    let task = |&((block, r, c, h), p0): &((usize, usize, usize, usize), usize)| {
-        let p1 = (p0 + per).min(panels);
-        let width = (p1 - p0) * nr;
-        let frames = width.min(m - p0 * nr);
-        let w = &values(&blocks[block].0)[r * k..(r + h) * k];
-        let mut ct = vec![0f32; h * width];
-        block_f32(
-            kernel,
-            0..h,
-            0..p1 - p0,
-            None,
-            MatRef::rows(w, h, k),
-            &at[p0 * k * nr..p1 * k * nr],
-            k,
-            m - p0 * nr,
-            Out(ct.as_mut_ptr()),
-            width,
-            &Epilogue::NONE,
-        );
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `ct` holds `h` rows of `width >= frames` values; rows `p0 * nr ..` `p0 * nr +
-        // frames` <= m and columns `c .. c + h` <= n lie inside the output view, in this task's
-        // block, which no other task touches. Rows in place exist only where AVX2 runs.
-        unsafe {
-            avx2::transpose(ct.as_ptr(), width, h, frames, out.add(p0 * nr * rs + c), rs);
+        let groups = (16 * workers)
+            .div_ceil(strips.len().max(1))
+            .max(min_groups)
+            .clamp(1, panels);
+        let per = panels.div_ceil(groups);
+        let tasks: Vec<_> = strips
+            .iter()
+            .flat_map(|&s| (0..panels).step_by(per).map(move |p| (s, p)))
+            .collect();
+        let out = Out(dst.data.as_mut_ptr());
+        let rs = dst.rs;
+        let task = |&((block, r, c, h), p0): &((usize, usize, usize, usize), usize)| {
+            let p1 = (p0 + per).min(panels);
+            let width = (p1 - p0) * nr;
+            let frames = width.min(m - p0 * nr);
+            let w = &values(&blocks[block].0)[r * k..(r + h) * k];
+            // The kernels overwrite the tile before they add to it: it needs no zeroing.
+            with_buffer(&SCRATCH, h * width, |ct| {
+                block_f32(
+                    kernel,
+                    0..h,
+                    0..p1 - p0,
+                    None,
+                    MatRef::rows(w, h, k),
+                    &at[p0 * k * nr..p1 * k * nr],
+                    k,
+                    m - p0 * nr,
+                    Out(ct.as_mut_ptr()),
+                    width,
+                    &Epilogue::NONE,
+                );
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `ct` holds `h` rows of `width >= frames` values; rows `p0 * nr ..`
+                // `p0 * nr + frames` <= m and columns `c .. c + h` <= n lie inside the output
+                // view, in this task's block, which no other task touches. Rows in place exist
+                // only where AVX2 runs.
+                unsafe {
+                    avx2::transpose(ct.as_ptr(), width, h, frames, out.add(p0 * nr * rs + c), rs);
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                unreachable!("weights stay in rows only on x86-64");
+                for f in p0 * nr..p0 * nr + frames {
+                    // SAFETY: as above, row `f` of this task's block.
+                    let row = unsafe { std::slice::from_raw_parts_mut(out.add(f * rs + c), h) };
+                    epilogue.apply(row, c);
+                }
+            });
+        };
+        match threads {
+            Threads::All => tasks.par_iter().for_each(task),
+            Threads::One => tasks.iter().for_each(task),
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("weights stay in rows only on x86-64");
-        for f in p0 * nr..p0 * nr + frames {
-            // SAFETY: as above, row `f` of this task's block.
-            let row = unsafe { std::slice::from_raw_parts_mut(out.add(f * rs + c), h) };
-            epilogue.apply(row, c);
-        }
-    };
-    match threads {
-        Threads::All => tasks.par_iter().for_each(task),
-        Threads::One => tasks.iter().for_each(task),
-    }
-    PANELS.set(buf);
+    });
 }
 
 /// A block of rows of A in the order its kernel reads them.
