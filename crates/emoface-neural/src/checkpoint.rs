@@ -170,9 +170,19 @@ impl Weights {
         }
     }
 
-    /// The device [`Weights::on`] set, if any.
-    pub fn device(&self) -> Option<&Device> {
-        self.device.as_ref()
+    /// Where the tensors come out: the device [`Weights::on`] set, else where they lie (the CPU
+    /// for a file; a trainer's variables may lie elsewhere).
+    pub fn device(&self) -> Device {
+        if let Some(d) = &self.device {
+            return d.clone();
+        }
+        self.tensors
+            .values()
+            .find_map(|t| match t {
+                Stored::Tensor(t) => Some(t.device().clone()),
+                Stored::Mapped { .. } => None,
+            })
+            .unwrap_or(Device::Cpu)
     }
 
     fn placed(&self, t: Tensor) -> Result<Tensor, NeuralError> {

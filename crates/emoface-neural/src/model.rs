@@ -77,7 +77,7 @@ impl EmoFace {
     /// candle's ops there.
     pub fn with_config(w: &Weights, config: EmoFaceConfig, precision: Precision) -> Result<Self> {
         config.validate()?;
-        let device = w.device().cloned().unwrap_or(Device::Cpu);
+        let device = w.device();
         if !device.is_cpu() && precision != Precision::F32 {
             return Err(NeuralError::Config(
                 "bf16 runs only on the CPU, with Intel AMX; on CUDA the network runs in f32".into(),
