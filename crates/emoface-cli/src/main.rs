@@ -182,7 +182,9 @@ fn main() -> ExitCode {
         Command::Blink(cmd) => blink::run(cmd),
         Command::Export(args) => outputs::export(args),
         Command::Preview(args) => outputs::preview(args),
-        Command::Batch(args) => outputs::batch(args, &outputs::batch_engine),
+        Command::Batch(args) => args.device().and_then(|device| {
+            outputs::batch(args, &|model| outputs::batch_engine(model, &device))
+        }),
         Command::Controls => controls(),
         Command::Serve(args) => live::serve(args),
         Command::Live(args) => live::live(args),

@@ -143,8 +143,19 @@ pub struct BatchArgs {
     /// Width of the face in GIF and MP4 outputs, pixels.
     #[arg(long, value_name = "PIXELS")]
     width: Option<u32>,
+    /// Where the neural engine runs for rows with a model: cpu, or cuda (cuda:N for device N) in
+    /// a build with `--features cuda`; each worker holds its own copy of a model there.
+    #[arg(long, default_value = "cpu", value_name = "DEVICE")]
+    device: String,
     #[command(flatten)]
     post: PostArgs,
+}
+
+impl BatchArgs {
+    /// `--device`, checked before any item runs.
+    pub fn device(&self) -> Result<emoface_neural::Device> {
+        Ok(emoface_neural::parse_device(&self.device)?)
+    }
 }
 
 /// `emoface batch MANIFEST -o DIR`: runs the manifest, prints the summary, fails when an item failed.
@@ -262,9 +273,12 @@ fn print_summary(s: &Summary) {
     );
 }
 
-/// Engines for `emoface batch`: the weights-free engine, or the neural one for rows with a model
-/// (each worker loads a checkpoint once and keeps it for the rows that name it).
-pub fn batch_engine(model: Option<&Path>) -> std::result::Result<Box<dyn Engine>, String> {
+/// Engines for `emoface batch`: the weights-free engine, or the neural one on `device` for rows
+/// with a model (each worker loads a checkpoint once and keeps it for the rows that name it).
+pub fn batch_engine(
+    model: Option<&Path>,
+    device: &emoface_neural::Device,
+) -> std::result::Result<Box<dyn Engine>, String> {
     match model {
         None => AcousticEngine::new(AcousticSettings::default())
             .map(|e| Box::new(e) as Box<dyn Engine>)
@@ -273,7 +287,7 @@ pub fn batch_engine(model: Option<&Path>) -> std::result::Result<Box<dyn Engine>
             path,
             emoface_neural::LongAudio::Auto,
             emoface_neural::Precision::F32,
-            &emoface_neural::Device::Cpu,
+            device,
         )
         .map_err(|e| format!("{}: cannot load the neural engine: {e:#}", path.display())),
     }

@@ -324,8 +324,12 @@ fn bad_manifests_and_shards_fail_before_any_work() {
     )
     .unwrap();
     let out = dir.path().join("out");
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 5] = [
         (&[m.to_str().unwrap()], "line 4: output"),
+        (
+            &[m.to_str().unwrap(), "--device", "gpu"],
+            "expected cpu, cuda or cuda:N",
+        ),
         (
             &[m.to_str().unwrap(), "--shard", "2/2"],
             "invalid shard \"2/2\"",
