@@ -114,7 +114,7 @@ impl Layer {
                 // frame's head of the value path.
                 let v = v_proj.forward(x)?;
                 let (rows, d) = v.dims2()?;
-                let keep = t.keep_mask(&[rows, *heads, 1], p)?;
+                let keep = t.keep_mask(&[rows, *heads, 1], p)?.to_device(v.device())?;
                 let v = v.reshape((rows, *heads, d / heads))?.broadcast_mul(&keep)?;
                 out_proj.forward(&v.reshape((rows, d))?)?
             }
