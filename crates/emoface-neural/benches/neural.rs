@@ -16,6 +16,9 @@
 //! `--rounds N` (default 3) runs the three engines in turn N times per length and keeps each one's
 //! best: on a shared machine whose speed drifts over tens of seconds, alternating keeps the ratios
 //! fair.
+//!
+//! `--one MODEL SECONDS f32|bf16 [DEVICE]` times one length in this process (on `cuda` in a build
+//! with `--features cuda`: scripts/device_check.sh runs it on a GPU machine).
 
 use std::path::Path;
 use std::process::Command;
@@ -40,7 +43,10 @@ fn main() -> Result<(), Error> {
         args.drain(i..i + 2);
     }
     match args.first().map(String::as_str) {
-        Some("--one") => return one(&args[1], args[2].parse()?, precision(&args[3])?),
+        Some("--one") => {
+            let device = emoface_neural::parse_device(args.get(4).map_or("cpu", String::as_str))?;
+            return one(&args[1], args[2].parse()?, precision(&args[3])?, &device);
+        }
         Some("--distance") => return distance(&args[1], args[2].parse()?),
         _ => {}
     }
@@ -183,17 +189,27 @@ fn distance(model: &str, seconds: f64) -> Result<(), Error> {
     Ok(())
 }
 
-/// One length in this process: best of a few runs, then the process's peak RSS.
-fn one(model: &str, seconds: f64, precision: Precision) -> Result<(), Error> {
+/// One length in this process: best of a few runs, then the process's peak RSS. On a GPU the
+/// first run also compiles the kernels, and a run ends when its output is on the host.
+fn one(
+    model: &str,
+    seconds: f64,
+    precision: Precision,
+    device: &candle_core::Device,
+) -> Result<(), Error> {
     let t0 = Instant::now();
-    let model = EmoFace::load_with(Path::new(model), precision)?;
+    let model = EmoFace::load_on(Path::new(model), precision, device)?;
     let load_s = t0.elapsed().as_secs_f64();
     let (x, weights) = input(seconds);
-    let runs = if seconds <= 10.0 { 3 } else { 1 };
+    let runs = if seconds <= 10.0 || !device.is_cpu() {
+        3
+    } else {
+        1
+    };
     let mut best = f64::INFINITY;
     for _ in 0..runs {
         let t0 = Instant::now();
-        model.forward(&x, &weights)?;
+        model.forward(&x, &weights)?.to_vec2::<f32>()?;
         best = best.min(t0.elapsed().as_secs_f64());
     }
     println!(

@@ -30,7 +30,12 @@ pub fn parse_device(name: &str) -> Result<Device, NeuralError> {
                 .into(),
         ));
     }
-    Device::new_cuda(ordinal).map_err(|e| bad(format!("cannot open CUDA device {ordinal}: {e}")))
+    Device::new_cuda(ordinal).map_err(|e| {
+        // candle's error carries a backtrace after its first line.
+        let e = e.to_string();
+        let first = e.lines().next().unwrap_or_default();
+        bad(format!("cannot open CUDA device {ordinal}: {first}"))
+    })
 }
 
 #[cfg(test)]
