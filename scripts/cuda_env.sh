@@ -12,20 +12,20 @@ if [ ! -x "$toolkit/nvidia/cu13/bin/nvcc" ]; then
 fi
 export CUDA_HOME="$toolkit/nvidia/cu13"
 export PATH="$CUDA_HOME/bin:$PATH"
-# No GPU to ask: build the kernels for Hopper (H100, H200); the driver compiles the PTX for others.
+# No GPU to ask, so the kernels are built for Hopper (sm_90a: the H100 and H200) only; on a machine
+# with its own GPU, leave CUDA_COMPUTE_CAP unset and candle's build script asks nvidia-smi.
 export CUDA_COMPUTE_CAP=${CUDA_COMPUTE_CAP:-90}
 
-# The libraries cudarc links (`dynamic-linking`), in $CUDA_HOME/lib, where its build script looks;
-# the runtime wheel's libcudart is there already, without its unversioned name.
+# The libraries cudarc links (`dynamic-linking`), in $CUDA_HOME/lib, where its build script looks,
+# each also under its unversioned name (the runtime wheel's libcudart is there already).
 cuda_link_libs() {
-    local lib="$CUDA_HOME/lib" wheels="$toolkit/link-wheels"
+    local lib="$CUDA_HOME/lib" wheels="$toolkit/link-wheels" so
     if [ ! -e "$lib/libcublas.so" ]; then
         python3 -m pip install --quiet --no-deps --target "$wheels" \
             'nvidia-cublas==13.0.*' 'nvidia-curand==10.4.*' 'nvidia-cuda-nvrtc==13.0.*'
-        local so
-        for so in "$wheels"/nvidia/cu13/lib/lib{cublas,cublasLt,curand,nvrtc}.so.* "$lib"/libcudart.so.*; do
-            ln -sf "$so" "$lib/" 2>/dev/null || true
-            ln -sf "$(basename "$so")" "$lib/$(basename "$so" | sed 's/\.so\..*/.so/')"
+        ln -sf "$wheels"/nvidia/cu13/lib/lib{cublas,cublasLt,curand,nvrtc}.so.* "$lib/"
+        for so in "$lib"/lib{cublas,cublasLt,curand,nvrtc,cudart}.so.*; do
+            ln -sf "$(basename "$so")" "${so%%.so.*}.so"
         done
     fi
     if [ ! -e "$lib/libcuda.so" ]; then
