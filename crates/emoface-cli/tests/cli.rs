@@ -565,20 +565,29 @@ fn live_streams_a_clip_to_live_link_over_udp() {
     );
 }
 
-/// Frame numbers of the next `count` Live Link packets, checking each packet's length.
+/// Frame numbers of the next `count` Live Link packets, counted from the first packet's (the frame
+/// number is the time of day), checking each packet's length. The layout is the one Unreal's
+/// `FAppleARKitLiveLinkRemoteListener` reads: u8 version, then the device id and the subject as an
+/// i32 big-endian length and the bytes, then the frame number.
 fn live_link_frames(receiver: &std::net::UdpSocket, count: usize) -> Vec<i32> {
     let mut buf = [0u8; 2048];
     let mut frames = Vec::new();
     while frames.len() < count {
         let (len, _) = receiver.recv_from(&mut buf).unwrap();
-        // Frame number: after version (4), device id (37), name length (4) and name.
-        let name_len = i32::from_be_bytes(buf[41..45].try_into().unwrap()) as usize;
-        let at = 45 + name_len;
+        assert_eq!(buf[0], 6, "packet version");
+        let id_len = i32::from_be_bytes(buf[1..5].try_into().unwrap()) as usize;
+        let at = 5 + id_len;
+        let name_len = i32::from_be_bytes(buf[at..at + 4].try_into().unwrap()) as usize;
+        let at = at + 4 + name_len;
         frames.push(i32::from_be_bytes(buf[at..at + 4].try_into().unwrap()));
         assert_eq!(buf[at + 16], 61);
         assert_eq!(len, at + 17 + 61 * 4);
     }
+    // Frames a day: the count starts again at midnight.
     frames
+        .iter()
+        .map(|f| (f - frames[0]).rem_euclid(86_400 * 60))
+        .collect()
 }
 
 #[test]

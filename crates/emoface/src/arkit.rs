@@ -2,7 +2,7 @@
 //!
 //! ARKit (and Live Link Face, which streams it to Unreal) describes a face with 52 blendshape weights
 //! in 0..1 plus head and eye rotations. This module maps one [`Frame`] of face-board controls onto
-//! them. The ARKit exports (`.arkit.csv`, `.arkit.json`) use it, and so will the Live Link output:
+//! them. The ARKit exports (`.arkit.csv`, `.arkit.json`) and the Live Link output use it:
 //! [`live_link_values`] gives the 61 floats of a Live Link Face packet in its order.
 //!
 //! # The mapping
@@ -18,10 +18,21 @@
 //! shut (1). Left and right are the character's, as in ARKit.
 //!
 //! # Rotations
-//! EmoFace does not move the head: the head yaw, pitch and roll are 0. The eyes turn with the gaze
-//! controls: both eyes with `CTRL_C_eye-translateX/Y`, each eye further with its own
-//! `CTRL_L_eye`/`CTRL_R_eye`. A control value of 1 is [`EYE_YAW_RANGE_RAD`] of yaw (toward the
-//! character's left) or [`EYE_PITCH_RANGE_RAD`] of pitch (up); roll is 0. Angles are in radians.
+//! EmoFace does not move the head: the head yaw, pitch and roll are 0. The eyes turn as the eye-look
+//! blendshapes say, in the conventions of Apple's Live Link Face app, measured on two real captures
+//! (a UDP recording of 560 packets, aelzeiny/Animoji `experimentation/livelink.udp`, and a 679-frame
+//! take, dwskillman/BlendFiles `MySlate_1_iPhone.csv`), where each eye's yaw and pitch follow its look
+//! blendshapes with |r| > 0.99:
+//!
+//! - yaw is positive toward the subject's right: `LeftEyeYaw` = [`EYE_YAW_RAD_PER_WEIGHT`] x
+//!   (`EyeLookInLeft` - `EyeLookOutLeft`), `RightEyeYaw` = [`EYE_YAW_RAD_PER_WEIGHT`] x
+//!   (`EyeLookOutRight` - `EyeLookInRight`) (slopes 0.57-0.61 rad in the captures);
+//! - pitch is positive looking down: [`EYE_PITCH_RAD_PER_WEIGHT`] x (`EyeLookDown` - `EyeLookUp`) of
+//!   the eye (slopes 0.611-0.617 rad);
+//! - roll is 0. Angles are in radians.
+//!
+//! The app also adds a per-calibration constant (up to 0.07 rad, the eyes' rest direction); emoface
+//! leaves it out, so a centred gaze reads 0.
 //!
 //! Names are ARKit's blendshape locations with an upper-case first letter, as Unreal's Live Link and
 //! `EARFaceBlendShape` spell them (`EyeBlinkLeft` for ARKit's `eyeBlinkLeft`).
@@ -106,11 +117,12 @@ pub const ROTATION_NAMES: [&str; ROTATION_COUNT] = [
     "RightEyeRoll",
 ];
 
-/// Eye yaw at a horizontal gaze control value of 1: 40 degrees, about the eye's comfortable range.
-pub const EYE_YAW_RANGE_RAD: f32 = 40.0 * std::f32::consts::PI / 180.0;
+/// Eye yaw per unit of horizontal eye-look weight, radians: the mean slope of the two captures named
+/// in the module's "Rotations" (0.581, 0.570, 0.591, 0.612).
+pub const EYE_YAW_RAD_PER_WEIGHT: f32 = 0.59;
 
-/// Eye pitch at a vertical gaze control value of 1: 30 degrees.
-pub const EYE_PITCH_RANGE_RAD: f32 = 30.0 * std::f32::consts::PI / 180.0;
+/// Eye pitch per unit of vertical eye-look weight, radians (slopes 0.611-0.617 in the captures).
+pub const EYE_PITCH_RAD_PER_WEIGHT: f32 = 0.61;
 
 /// Which part of a control's value a term uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -345,28 +357,6 @@ static RESOLVED: LazyLock<Vec<Vec<(usize, Part, f32)>>> = LazyLock::new(|| {
         .collect()
 });
 
-/// Columns of the gaze controls: both eyes, then left and right eye, X and Y.
-struct GazeColumns {
-    both: (usize, usize),
-    left: (usize, usize),
-    right: (usize, usize),
-}
-
-static GAZE: LazyLock<GazeColumns> = LazyLock::new(|| {
-    let rig = Rig::metahuman();
-    let xy = |node: &str| {
-        (
-            rig.column(&format!("{node}-translateX")),
-            rig.column(&format!("{node}-translateY")),
-        )
-    };
-    GazeColumns {
-        both: xy("CTRL_C_eye"),
-        left: xy("CTRL_L_eye"),
-        right: xy("CTRL_R_eye"),
-    }
-});
-
 /// The 52 blendshape weights of one frame, in [`NAMES`] order, each in 0..1.
 pub fn weights(frame: &Frame) -> [f32; BLENDSHAPE_COUNT] {
     let mut out = [0.0; BLENDSHAPE_COUNT];
@@ -375,49 +365,95 @@ pub fn weights(frame: &Frame) -> [f32; BLENDSHAPE_COUNT] {
             .iter()
             .map(|&(column, part, weight)| weight * part.of(frame[column]))
             .sum();
-        *w = sum.clamp(0.0, 1.0);
+        // `+ 0.0` turns the -0 of an empty negative part into 0, which files then print plainly.
+        *w = sum.clamp(0.0, 1.0) + 0.0;
     }
     out
 }
 
-/// Yaw, pitch and roll of one eye, radians.
+/// Yaw, pitch and roll of one eye, radians, as Live Link Face sends them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EyeRotation {
-    /// Positive toward the character's left.
+    /// Positive toward the subject's right.
     pub yaw: f32,
-    /// Positive up.
+    /// Positive looking down.
     pub pitch: f32,
     /// Always 0: the face board does not roll the eyes.
     pub roll: f32,
 }
 
-/// The left and right eye's rotations in one frame (see the module's "Rotations").
-pub fn eye_rotations(frame: &Frame) -> (EyeRotation, EyeRotation) {
-    let g = &*GAZE;
-    let eye = |own: (usize, usize)| {
-        let x = (frame[g.both.0] + frame[own.0]).clamp(-1.0, 1.0);
-        let y = (frame[g.both.1] + frame[own.1]).clamp(-1.0, 1.0);
-        EyeRotation {
-            yaw: x * EYE_YAW_RANGE_RAD,
-            pitch: y * EYE_PITCH_RANGE_RAD,
-            roll: 0.0,
+/// Position of a blendshape in [`NAMES`]; the names are constants, so a miss is a typo here.
+pub(crate) const fn index(name: &str) -> usize {
+    let mut i = 0;
+    while i < BLENDSHAPE_COUNT {
+        let (a, b) = (NAMES[i].as_bytes(), name.as_bytes());
+        if a.len() == b.len() {
+            let mut k = 0;
+            while k < a.len() && a[k] == b[k] {
+                k += 1;
+            }
+            if k == a.len() {
+                return i;
+            }
         }
+        i += 1;
+    }
+    panic!("not an ARKit blendshape name");
+}
+
+/// The left and right eye's rotations, from the eye-look blendshapes (see the module's "Rotations").
+pub fn eye_rotations(frame: &Frame) -> (EyeRotation, EyeRotation) {
+    eye_rotations_of(&weights(frame))
+}
+
+fn eye_rotations_of(w: &[f32; BLENDSHAPE_COUNT]) -> (EyeRotation, EyeRotation) {
+    // (look toward the subject's right, toward the left, down, up) of each eye.
+    const LEFT: [usize; 4] = [
+        index("EyeLookInLeft"),
+        index("EyeLookOutLeft"),
+        index("EyeLookDownLeft"),
+        index("EyeLookUpLeft"),
+    ];
+    const RIGHT: [usize; 4] = [
+        index("EyeLookOutRight"),
+        index("EyeLookInRight"),
+        index("EyeLookDownRight"),
+        index("EyeLookUpRight"),
+    ];
+    let eye = |[right, left, down, up]: [usize; 4]| EyeRotation {
+        yaw: EYE_YAW_RAD_PER_WEIGHT * (w[right] - w[left]),
+        pitch: EYE_PITCH_RAD_PER_WEIGHT * (w[down] - w[up]),
+        roll: 0.0,
     };
-    (eye(g.left), eye(g.right))
+    (eye(LEFT), eye(RIGHT))
 }
 
 /// The 9 rotations in [`ROTATION_NAMES`] order: head (always 0), left eye, right eye.
 pub fn rotations(frame: &Frame) -> [f32; ROTATION_COUNT] {
-    let (l, r) = eye_rotations(frame);
+    rotations_of(&weights(frame))
+}
+
+fn rotations_of(w: &[f32; BLENDSHAPE_COUNT]) -> [f32; ROTATION_COUNT] {
+    let (l, r) = eye_rotations_of(w);
     [
         0.0, 0.0, 0.0, l.yaw, l.pitch, l.roll, r.yaw, r.pitch, r.roll,
     ]
 }
 
+/// Name of value `i` of [`live_link_values`]: a blendshape of [`NAMES`], then a rotation of
+/// [`ROTATION_NAMES`].
+pub fn value_name(i: usize) -> Option<&'static str> {
+    NAMES
+        .get(i)
+        .or_else(|| ROTATION_NAMES.get(i.wrapping_sub(BLENDSHAPE_COUNT)))
+        .copied()
+}
+
 /// The 61 values of a Live Link Face packet: the 52 [`weights`], then the 9 [`rotations`].
 pub fn live_link_values(frame: &Frame) -> [f32; BLENDSHAPE_COUNT + ROTATION_COUNT] {
+    let w = weights(frame);
     let mut out = [0.0; BLENDSHAPE_COUNT + ROTATION_COUNT];
-    out[..BLENDSHAPE_COUNT].copy_from_slice(&weights(frame));
-    out[BLENDSHAPE_COUNT..].copy_from_slice(&rotations(frame));
+    out[..BLENDSHAPE_COUNT].copy_from_slice(&w);
+    out[BLENDSHAPE_COUNT..].copy_from_slice(&rotations_of(&w));
     out
 }

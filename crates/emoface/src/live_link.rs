@@ -2,32 +2,45 @@
 //! ARKit mode, so that a MetaHuman follows emoface with no plugin (Unreal's Live Link window, source
 //! "Live Link Face", default port 11111).
 //!
-//! A packet, as the public PyLiveLinkFace encoder writes it:
+//! A packet, as Unreal's listener reads it (`FAppleARKitLiveLinkRemoteListener::Tick` in
+//! `AppleARKitLiveLinkSource.cpp`, through `FNboSerializeFromBuffer`, network byte order):
 //!
 //! | field | encoding |
 //! |---|---|
-//! | version | u32 little-endian, 6 |
-//! | device id | UTF-8 `"$"` + a UUID, no length prefix |
-//! | subject name | i32 big-endian length, then UTF-8 |
-//! | frame time | i32 frame, f32 sub-frame, i32 fps numerator, i32 denominator (big-endian) |
-//! | values | u8 count (61), then 61 f32 big-endian: the 52 ARKit blendshapes in Apple's order, head yaw, pitch, roll, left eye yaw, pitch, roll, right eye yaw, pitch, roll |
+//! | version | u8, 6 (`BLEND_SHAPE_PACKET_VER`) |
+//! | device id | an `FName`: i32 big-endian byte length, then the UTF-8 bytes (a 36-character UUID, as the app sends) |
+//! | subject name | the same |
+//! | frame time | an `FQualifiedFrameTime`: i32 frame number, f32 sub-frame (0 <= s < 1), i32 rate numerator, i32 denominator (big-endian) |
+//! | values | u8 count (61), then 61 f32 big-endian: the 52 ARKit blendshapes in `EARFaceBlendShape` order, head yaw, pitch, roll, left eye yaw, pitch, roll, right eye yaw, pitch, roll |
 //!
-//! The 61 values come from [`crate::arkit::live_link_values`], the same mapping as the ARKit exports.
+//! Unreal drops a packet whose version is not 6 or whose count is not 61. The 61 values come from
+//! [`crate::arkit::live_link_values`], the mapping of the ARKit exports, in the app's conventions.
+//!
+//! # Frame time
+//! As the app does, a packet carries the time of day on the local clock, counted in frames of the
+//! stream's rate (60/1) with the fraction of a frame in the sub-frame: a Live Link source in timecode
+//! mode lines emoface's frames up with Unreal's own time-of-day timecode. Frame `n` of a stream is
+//! `n / 60` s after the time of day at which the stream's first frame was sent, so the frame numbers
+//! count up by one and the sub-frame stays the same from packet to packet.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
+use chrono::Timelike;
 use thiserror::Error;
 
 use crate::animation::{FPS, Frame};
 use crate::arkit;
 
-/// Protocol version of the packets written here.
-pub const VERSION: u32 = 6;
+/// Protocol version of the packets written here (`BLEND_SHAPE_PACKET_VER`).
+pub const VERSION: u8 = 6;
 /// Values in a packet: 52 blendshapes and 9 rotations.
 pub const VALUE_COUNT: usize = arkit::BLENDSHAPE_COUNT + arkit::ROTATION_COUNT;
 /// Live Link Face's default port.
 pub const DEFAULT_PORT: u16 = 11111;
+
+/// Seconds in a day: frame numbers start again at midnight, as a time-of-day timecode does.
+const SECONDS_PER_DAY: f64 = 86_400.0;
 
 /// A problem sending Live Link packets.
 #[derive(Debug, Error)]
@@ -46,20 +59,51 @@ pub enum LiveLinkError {
     },
 }
 
-/// Encode one packet for animation frame `frame_number` at 60 fps.
+/// A packet's time: a whole frame number and the fraction of a frame, at 60 frames a second.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameTime {
+    /// Whole frames since midnight.
+    pub frame: i32,
+    /// Fraction of the next frame, 0 <= sub-frame < 1.
+    pub subframe: f32,
+}
+
+impl FrameTime {
+    /// The time `seconds` after midnight (taken modulo a day).
+    pub fn from_seconds_of_day(seconds: f64) -> FrameTime {
+        let frames = seconds.rem_euclid(SECONDS_PER_DAY) * f64::from(FPS);
+        let whole = frames.floor();
+        FrameTime {
+            frame: whole as i32,
+            // An f32 just below 1 can round up to 1; keep the sub-frame inside its range.
+            subframe: ((frames - whole) as f32).min(1.0 - f32::EPSILON),
+        }
+    }
+}
+
+/// Seconds since midnight on the local clock.
+fn local_seconds_of_day() -> f64 {
+    let now = chrono::Local::now();
+    // A leap second shows as nanoseconds past 1e9; it stays inside this second.
+    let nanos = now.nanosecond().min(999_999_999);
+    f64::from(now.num_seconds_from_midnight()) + f64::from(nanos) * 1e-9
+}
+
+/// Encode one packet: `values` at time `time` of a 60 fps stream.
 pub fn encode(
     device_id: &str,
     subject: &str,
-    frame_number: i32,
+    time: FrameTime,
     values: &[f32; VALUE_COUNT],
 ) -> Vec<u8> {
-    let mut out = Vec::with_capacity(64 + device_id.len() + subject.len() + 4 * VALUE_COUNT);
-    out.extend_from_slice(&VERSION.to_le_bytes());
-    out.extend_from_slice(device_id.as_bytes());
-    out.extend_from_slice(&(subject.len() as i32).to_be_bytes());
-    out.extend_from_slice(subject.as_bytes());
-    out.extend_from_slice(&frame_number.to_be_bytes());
-    out.extend_from_slice(&0f32.to_be_bytes());
+    let mut out = Vec::with_capacity(32 + device_id.len() + subject.len() + 4 * VALUE_COUNT);
+    out.push(VERSION);
+    for name in [device_id, subject] {
+        out.extend_from_slice(&(name.len() as i32).to_be_bytes());
+        out.extend_from_slice(name.as_bytes());
+    }
+    out.extend_from_slice(&time.frame.to_be_bytes());
+    out.extend_from_slice(&time.subframe.to_be_bytes());
     out.extend_from_slice(&(FPS as i32).to_be_bytes());
     out.extend_from_slice(&1i32.to_be_bytes());
     out.push(VALUE_COUNT as u8);
@@ -75,7 +119,9 @@ pub struct LiveLinkSender {
     addr: SocketAddr,
     device_id: String,
     subject: String,
-    sent: i32,
+    sent: u64,
+    /// Local time of day, in seconds, at which the first frame was sent.
+    start_of_day_s: Option<f64>,
     clock: Option<Instant>,
 }
 
@@ -89,24 +135,26 @@ impl LiveLinkSender {
         };
         let socket =
             UdpSocket::bind(local).map_err(|source| LiveLinkError::Socket { addr, source })?;
-        // A stable id per subject, so Unreal keeps one source across runs.
-        let device_id = format!("${}", uuid_like(subject));
         Ok(Self {
             socket,
             addr,
-            device_id,
+            // A stable id per subject, so Unreal keeps one source across runs.
+            device_id: uuid_like(subject),
             subject: subject.to_string(),
             sent: 0,
+            start_of_day_s: None,
             clock: None,
         })
     }
 
-    /// Send one frame now.
+    /// Send one frame now; its frame time is `n / 60` s after the first frame's.
     pub fn send(&mut self, frame: &Frame) -> Result<(), LiveLinkError> {
+        let start = *self.start_of_day_s.get_or_insert_with(local_seconds_of_day);
+        let time = FrameTime::from_seconds_of_day(start + self.sent as f64 / f64::from(FPS));
         let packet = encode(
             &self.device_id,
             &self.subject,
-            self.sent,
+            time,
             &arkit::live_link_values(frame),
         );
         self.socket
@@ -119,11 +167,12 @@ impl LiveLinkSender {
         Ok(())
     }
 
-    /// Send one frame at its time on a 60 fps clock that starts with the first frame (sleeping until
-    /// then), so that a file plays back in real time.
+    /// Send one frame at its time on a 60 fps clock that starts with the first frame, sleeping until
+    /// then. The deadlines are absolute (frame `n` at `n / 60` s), so a frame that is late leaves at
+    /// once and the frames after it keep the even spacing.
     pub fn send_paced(&mut self, frame: &Frame) -> Result<(), LiveLinkError> {
         let start = *self.clock.get_or_insert_with(Instant::now);
-        let due = start + Duration::from_secs_f64(f64::from(self.sent) / f64::from(FPS));
+        let due = start + Duration::from_secs_f64(self.sent as f64 / f64::from(FPS));
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
@@ -131,12 +180,12 @@ impl LiveLinkSender {
     }
 
     /// Frames sent so far.
-    pub fn frames_sent(&self) -> i32 {
+    pub fn frames_sent(&self) -> u64 {
         self.sent
     }
 }
 
-/// A UUID-shaped id derived from a name (FNV-1a), stable across runs.
+/// A UUID-shaped id (36 characters) derived from a name (FNV-1a), stable across runs.
 fn uuid_like(name: &str) -> String {
     let mut h: u128 = 0x6c62272e07bb014262b821756295c58d;
     for b in name.bytes().chain(*b"emoface") {

@@ -5,7 +5,9 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
 
-use emoface::arkit::{self, EYE_PITCH_RANGE_RAD, EYE_YAW_RANGE_RAD, NAMES, ROTATION_NAMES};
+use emoface::arkit::{
+    self, EYE_PITCH_RAD_PER_WEIGHT, EYE_YAW_RAD_PER_WEIGHT, NAMES, ROTATION_NAMES,
+};
 use emoface::exports::{self, Export, ExportError};
 use emoface::{Animation, CONTROL_COUNT, Frame, Rig};
 
@@ -448,15 +450,17 @@ fn arkit_weights_follow_the_documented_mapping() {
         0.2,
         1e-7
     ));
+    // Live Link Face's conventions: yaw positive toward the subject's right, pitch positive down.
     let (l, r) = arkit::eye_rotations(&gaze);
     assert!(close(
         f64::from(l.yaw),
-        f64::from(0.5 * EYE_YAW_RANGE_RAD),
+        f64::from(-0.5 * EYE_YAW_RAD_PER_WEIGHT),
         1e-7
     ));
+    assert!(close(f64::from(r.yaw), f64::from(l.yaw), 1e-7));
     assert!(close(
         f64::from(r.pitch),
-        f64::from(-0.2 * EYE_PITCH_RANGE_RAD),
+        f64::from(0.2 * EYE_PITCH_RAD_PER_WEIGHT),
         1e-7
     ));
     assert_eq!(
