@@ -52,7 +52,7 @@ fn animate_writes_every_export_and_preview_by_extension() {
             "anim" => text.starts_with("animVersion 1.1;"),
             "py" => text.starts_with("\"\"\"Keys a MetaHuman face board"),
             "ue.csv" => text.starts_with(",0,0.016667,"),
-            "arkit.csv" => text.starts_with("time,EyeBlinkLeft,"),
+            "arkit.csv" => text.starts_with("Timecode,BlendshapeCount,EyeBlinkLeft,"),
             "arkit.json" => text.starts_with("{\"fps\":60,"),
             "png" => bytes.starts_with(b"\x89PNG"),
             "gif" => bytes.starts_with(b"GIF89a"),

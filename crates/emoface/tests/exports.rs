@@ -8,6 +8,7 @@ use std::process::Command;
 use emoface::arkit::{
     self, EYE_PITCH_RAD_PER_WEIGHT, EYE_YAW_RAD_PER_WEIGHT, NAMES, ROTATION_NAMES,
 };
+use emoface::exports::arkit::LiveLinkFaceTake;
 use emoface::exports::{self, Export, ExportError};
 use emoface::{Animation, CONTROL_COUNT, Frame, Rig};
 
@@ -503,21 +504,8 @@ fn arkit_weights_follow_the_documented_mapping() {
 }
 
 #[test]
-fn arkit_csv_and_json_carry_the_live_link_values_of_every_frame() {
+fn arkit_json_carries_the_live_link_values_of_every_frame() {
     let anim = varied(17, 60);
-    let csv = exports::to_string(&anim, Export::ArkitCsv).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let want_header: Vec<&str> = std::iter::once("time")
-        .chain(NAMES.iter().copied())
-        .chain(ROTATION_NAMES.iter().copied())
-        .collect();
-    assert_eq!(header, want_header);
-    let rows: Vec<Vec<f64>> = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
-    assert_eq!(rows.len(), 17);
-
     let json: serde_json::Value =
         serde_json::from_str(&exports::to_string(&anim, Export::ArkitJson).unwrap()).unwrap();
     assert_eq!(json["fps"], 60);
@@ -527,17 +515,283 @@ fn arkit_csv_and_json_carry_the_live_link_values_of_every_frame() {
     assert_eq!(json["rotations"][3], "LeftEyeYaw");
     let frames = json["frames"].as_array().unwrap();
     assert_eq!(frames.len(), 17);
-    for (t, (row, frame)) in rows.iter().zip(frames).enumerate() {
-        assert!(close(row[0], t as f64 / 60.0, 5e-7));
+    for (t, frame) in frames.iter().enumerate() {
         let want = arkit::live_link_values(&anim.frames()[t]);
         let frame = frame.as_array().unwrap();
-        assert_eq!(row.len(), 62);
         assert_eq!(frame.len(), 61);
         for k in 0..61 {
-            assert!(close(row[k + 1], f64::from(want[k]), 5e-7));
             assert!(close(frame[k].as_f64().unwrap(), f64::from(want[k]), 5e-7));
         }
     }
+}
+
+/// The columns of a Live Link Face take, as the Blender add-on nmfisher/blender_livelinkface
+/// (`bpylivelinkface.py`, `LIVE_LINK_FACE_HEADER`) lists them. Its `LiveLinkTarget.from_csv` reads a
+/// take by position, `float(csvdata[i][idx])` for every `idx` from 2 to 62 of this list, whatever the
+/// file's header says (a row shorter than 63 fields is an IndexError). The app's real takes have the
+/// same names in the same order (dwskillman/BlendFiles `MySlate_1_iPhone.csv`, wolfi/NeuroSync_Trainer_Lite
+/// `dataset/test_set/testset.csv`), with the second column spelled `BlendshapeCount`.
+const LIVE_LINK_FACE_HEADER: &str = "Timecode,BlendShapeCount,EyeBlinkLeft,EyeLookDownLeft,\
+EyeLookInLeft,EyeLookOutLeft,EyeLookUpLeft,EyeSquintLeft,EyeWideLeft,EyeBlinkRight,EyeLookDownRight,\
+EyeLookInRight,EyeLookOutRight,EyeLookUpRight,EyeSquintRight,EyeWideRight,JawForward,JawRight,\
+JawLeft,JawOpen,MouthClose,MouthFunnel,MouthPucker,MouthRight,MouthLeft,MouthSmileLeft,\
+MouthSmileRight,MouthFrownLeft,MouthFrownRight,MouthDimpleLeft,MouthDimpleRight,MouthStretchLeft,\
+MouthStretchRight,MouthRollLower,MouthRollUpper,MouthShrugLower,MouthShrugUpper,MouthPressLeft,\
+MouthPressRight,MouthLowerDownLeft,MouthLowerDownRight,MouthUpperUpLeft,MouthUpperUpRight,\
+BrowDownLeft,BrowDownRight,BrowInnerUp,BrowOuterUpLeft,BrowOuterUpRight,CheekPuff,CheekSquintLeft,\
+CheekSquintRight,NoseSneerLeft,NoseSneerRight,TongueOut,HeadYaw,HeadPitch,HeadRoll,LeftEyeYaw,\
+LeftEyePitch,LeftEyeRoll,RightEyeYaw,RightEyePitch,RightEyeRoll";
+
+/// NeuroSync's take loader (wolfi/NeuroSync_Trainer_Lite `dataset/data_processing.py`):
+/// `pd.read_csv(path).drop(columns=['Timecode', 'BlendshapeCount']).values`, then
+/// `facial_data[:, :61]`. `drop` raises a KeyError unless both columns are named exactly so.
+const NEUROSYNC_COLUMNS_TO_DROP: [&str; 2] = ["Timecode", "BlendshapeCount"];
+
+/// A timecode `HH:MM:SS:FF.fff`, as the app writes it (`11:54:29:19.804` in `MySlate_1_iPhone.csv`),
+/// as (whole seconds, frames).
+fn timecode(field: &str) -> (u32, f64) {
+    let parts: Vec<&str> = field.split(':').collect();
+    assert_eq!(parts.len(), 4, "HH:MM:SS:FF.fff: {field}");
+    for p in &parts[..3] {
+        assert_eq!(p.len(), 2, "two digits: {field}");
+    }
+    let (whole, frames) = parts[3].split_once('.').expect("frames with a fraction");
+    assert_eq!((whole.len(), frames.len()), (2, 3), "FF.fff: {field}");
+    let h: u32 = parts[0].parse().unwrap();
+    let m: u32 = parts[1].parse().unwrap();
+    let s: u32 = parts[2].parse().unwrap();
+    (h * 3600 + m * 60 + s, parts[3].parse().unwrap())
+}
+
+/// The value a take column holds for a frame: a blendshape weight or a rotation, by name.
+fn arkit_value(frame: &Frame, name: &str) -> f32 {
+    match NAMES.iter().position(|n| *n == name) {
+        Some(k) => arkit::weights(frame)[k],
+        None => arkit::rotations(frame)[ROTATION_NAMES.iter().position(|n| *n == name).unwrap()],
+    }
+}
+
+#[test]
+fn arkit_csv_is_a_take_that_public_take_readers_load() {
+    // Over two seconds, so that the timecode's seconds and frames both roll over.
+    let anim = varied(130, 60);
+    let text = exports::to_string(&anim, Export::ArkitCsv).unwrap();
+    let rows: Vec<Vec<&str>> = text.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 131);
+
+    // NeuroSync: both dropped columns exist, and 61 value columns remain.
+    assert_eq!(rows[0][..2], NEUROSYNC_COLUMNS_TO_DROP);
+    assert_eq!(rows[0].len() - NEUROSYNC_COLUMNS_TO_DROP.len(), 61);
+    // The Blender add-on: every row has the 63 fields it indexes, and the columns are where it
+    // looks for them (the app's order: JawRight before JawLeft, MouthRight before MouthLeft).
+    let header: Vec<&str> = LIVE_LINK_FACE_HEADER.split(',').collect();
+    assert_eq!(rows[0][2..], header[2..]);
+    for (t, row) in rows[1..].iter().enumerate() {
+        assert_eq!(row.len(), header.len(), "row {t}");
+        let (seconds, frames) = timecode(row[0]);
+        assert_eq!(
+            f64::from(seconds) * 60.0 + frames,
+            t as f64,
+            "row {t}: {}",
+            row[0]
+        );
+        assert_eq!(row[1], "61", "BlendShapeCount");
+        let frame = &anim.frames()[t];
+        for (idx, name) in header.iter().enumerate().skip(2) {
+            let value: f64 = row[idx].parse().unwrap();
+            let (_, decimals) = row[idx].split_once('.').unwrap();
+            assert_eq!(decimals.len(), 10, "ten decimals as the app writes");
+            let want = f64::from(arkit_value(frame, name));
+            assert!(
+                close(value, want, 1e-9),
+                "row {t} {name}: {value} vs {want}"
+            );
+        }
+    }
+    assert_eq!(rows[61][0], "00:00:01:00.000");
+    assert_eq!(rows[130][0], "00:00:02:09.000");
+}
+
+/// A take in the app's own format (the header, the timecode with sub-frames and the ten decimals of
+/// `MySlate_1_iPhone.csv`), with values made up here: the seconds roll over between rows 2 and 3.
+fn app_take(rows: &[(&str, f32, f32)]) -> String {
+    let header: Vec<&str> = LIVE_LINK_FACE_HEADER.split(',').collect();
+    let mut text = String::from("Timecode,BlendshapeCount");
+    for name in &header[2..] {
+        text.push(',');
+        text.push_str(name);
+    }
+    text.push('\n');
+    for (tc, jaw, pucker) in rows {
+        text.push_str(tc);
+        text.push_str(",61");
+        for name in &header[2..] {
+            let v = match *name {
+                "JawOpen" => *jaw,
+                "MouthPucker" => *pucker,
+                "LeftEyeYaw" => -0.0382,
+                _ => 0.0,
+            };
+            text.push_str(&format!(",{v:.10}"));
+        }
+        text.push('\n');
+    }
+    text
+}
+
+#[test]
+fn live_link_face_takes_read_as_seconds_rate_and_named_columns() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("MySlate_1_iPhone.csv");
+    std::fs::write(
+        &path,
+        app_take(&[
+            ("11:54:29:58.900", 0.0152, 0.0484),
+            ("11:54:29:59.902", 0.0151, 0.0485),
+            ("11:54:30:00.903", 0.0153, 0.0483),
+            ("11:54:30:01.905", 0.3, 0.048),
+        ]),
+    )
+    .unwrap();
+    let take = LiveLinkFaceTake::read(&path).unwrap();
+    assert_eq!(take.len(), 4);
+    assert_eq!(
+        take.frame_rate(),
+        60.0,
+        "frames up to 59.902: a 60 fps timecode"
+    );
+    // Frames 58.900, 59.902, 60.903, 61.905 of 11:54:29 at 60 fps, from the first.
+    let want = [0.0, 1.002 / 60.0, 2.003 / 60.0, 3.005 / 60.0];
+    for (t, w) in take.times().iter().zip(want) {
+        assert!(close(*t, w, 1e-9), "{t} vs {w}");
+    }
+    assert_eq!(
+        take.column("JawOpen").unwrap(),
+        [0.0152, 0.0151, 0.0153, 0.3]
+    );
+    assert_eq!(take.column("mouthPucker").unwrap()[3], 0.048);
+    assert_eq!(take.column("MouthFunnel").unwrap(), [0.0; 4]);
+    assert_eq!(take.column("LeftEyeYaw").unwrap()[0], -0.0382);
+    assert!(take.column("NotAShape").is_none());
+    let names: Vec<&str> = take.names().collect();
+    assert_eq!(names.len(), 61);
+    assert_eq!(names[15], "JawRight");
+
+    // emoface's own export reads back: 60 fps, times t / 60, the values it wrote.
+    let anim = varied(75, 60);
+    let ours = dir.path().join("ours.arkit.csv");
+    exports::write_file(&anim, &ours, Export::ArkitCsv).unwrap();
+    let take = LiveLinkFaceTake::read(&ours).unwrap();
+    assert_eq!((take.len(), take.frame_rate()), (75, 60.0));
+    for (t, time) in take.times().iter().enumerate() {
+        assert!(close(*time, t as f64 / 60.0, 1e-9));
+        for name in ["JawOpen", "MouthPucker", "MouthFunnel", "RightEyePitch"] {
+            let v = f64::from(take.column(name).unwrap()[t]);
+            let want = f64::from(arkit_value(&anim.frames()[t], name));
+            assert!(close(v, want, 1e-7), "{name} frame {t}");
+        }
+    }
+}
+
+#[test]
+fn take_timecodes_past_midnight_drop_frame_and_a_given_rate() {
+    let read = |rows: &[&str], rate: Option<u32>| {
+        let take: Vec<(&str, f32, f32)> = rows.iter().map(|r| (*r, 0.0, 0.0)).collect();
+        LiveLinkFaceTake::parse(&app_take(&take), rate, "take.csv")
+    };
+    // Midnight: 23:59:59 frame 59 to 00:00:00 frame 0 is one frame on.
+    let take = read(
+        &["23:59:59:58.000", "23:59:59:59.000", "00:00:00:00.000"],
+        None,
+    )
+    .unwrap();
+    assert!(close(take.times()[2], 2.0 / 60.0, 1e-9));
+    // A 30 fps timecode crossing a second: frames up to 29.
+    let take = read(
+        &["10:00:00:28.500", "10:00:00:29.500", "10:00:01:00.500"],
+        None,
+    )
+    .unwrap();
+    assert_eq!(take.frame_rate(), 30.0);
+    assert!(close(take.times()[2], 2.0 / 30.0, 1e-9));
+    // Drop-frame 29.97: after 00:00:59;29 (frame 1799) comes 00:01:00;02 (frame 1800), labels ;00
+    // and ;01 being dropped at the minute (SMPTE 12M).
+    let take = read(&["00:00:59;29.000", "00:01:00;02.000"], None).unwrap();
+    assert!(close(take.frame_rate(), 30000.0 / 1001.0, 1e-9));
+    assert!(close(take.times()[1], 1001.0 / 30000.0, 1e-9));
+    // Within one second the rate cannot be told unless given.
+    let err = read(&["10:00:00:01.000", "10:00:00:02.000"], None).unwrap_err();
+    assert!(err.to_string().contains("frame rate"), "{err}");
+    let take = read(&["10:00:00:01.000", "10:00:00:02.000"], Some(24)).unwrap();
+    assert!(close(take.times()[1], 1.0 / 24.0, 1e-9));
+    let err = read(&["10:00:00:30.000", "10:00:01:00.000"], Some(25)).unwrap_err();
+    assert!(
+        err.to_string().contains("line 2") && err.to_string().contains("25 fps"),
+        "{err}"
+    );
+}
+
+#[test]
+fn malformed_takes_get_errors_that_name_the_problem() {
+    let good = app_take(&[
+        ("11:54:29:58.900", 0.5, 0.25),
+        ("11:54:30:00.903", 0.5, 0.25),
+    ]);
+    let lines: Vec<String> = good.lines().map(String::from).collect();
+    let with_line = |i: usize, text: &str| {
+        let mut l = lines.clone();
+        l[i] = text.to_string();
+        l.join("\n")
+    };
+    let mut short = lines[1].clone();
+    short.truncate(short.rfind(',').unwrap());
+    let cases: Vec<(String, Vec<&str>)> = vec![
+        (String::new(), vec!["empty"]),
+        (
+            "time,EyeBlinkLeft\n0,0.5\n".into(),
+            vec!["line 1", "Timecode"],
+        ),
+        (lines[0].clone(), vec!["no frames"]),
+        (
+            with_line(1, &short),
+            vec!["line 2", "expected 63 fields", "found 62"],
+        ),
+        (
+            with_line(1, &lines[1].replacen("11:54:29:58.900", "11:54:29", 1)),
+            vec!["line 2", "column 1", "timecode"],
+        ),
+        (
+            with_line(1, &lines[1].replacen(",61,", ",x,", 1)),
+            vec!["line 2", "column 2", "BlendshapeCount"],
+        ),
+        (
+            with_line(2, &lines[2].replacen("0.5000000000", "nan", 1)),
+            vec!["line 3", "not a finite number"],
+        ),
+        (
+            with_line(
+                2,
+                &lines[2].replacen("11:54:30:00.903", "11:54:28:00.000", 1),
+            ),
+            vec!["line 3", "does not go forward"],
+        ),
+        (
+            with_line(0, &lines[0].replacen("JawLeft", "JawRight", 1)),
+            vec!["line 1", "JawRight", "twice"],
+        ),
+    ];
+    for (text, needles) in cases {
+        let err = LiveLinkFaceTake::parse(&text, None, "take.csv")
+            .unwrap_err()
+            .to_string();
+        assert!(err.starts_with("take.csv"), "names the file: {err}");
+        for n in needles {
+            assert!(err.contains(n), "'{n}' not in: {err}");
+        }
+    }
+    let missing = Path::new("no/such/take.csv");
+    let err = LiveLinkFaceTake::read(missing).unwrap_err().to_string();
+    assert!(err.contains("no/such/take.csv"), "{err}");
 }
 
 #[test]

@@ -5,7 +5,7 @@
 //! | Maya `.anim` | `.anim` | animImportExport ASCII: one curve per face-board attribute, `timeUnit ntscf` (60 fps) |
 //! | Maya Python | `.py` | a script that keys the face board with `maya.cmds`, for users without the plug-in |
 //! | Unreal | `.ue.csv` | a CurveTable CSV: a row of times in seconds, then one row per attribute |
-//! | ARKit CSV | `.arkit.csv` | `time`, the 52 ARKit blendshapes and 9 head/eye rotations per frame |
+//! | ARKit CSV | `.arkit.csv` | a Live Link Face take: timecode, count, the 52 ARKit blendshapes and 9 head/eye rotations per frame |
 //! | ARKit JSON | `.arkit.json` | the same values with their names and the frame rate |
 //!
 //! Maya and Unreal get one curve per real attribute ([`Rig::attribute_columns`]: for the duplicated
@@ -38,7 +38,7 @@ pub enum Export {
     MayaPython,
     /// Unreal Engine CurveTable CSV (`.ue.csv`).
     UnrealCurveTable,
-    /// ARKit blendshape weights and rotations as CSV (`.arkit.csv`).
+    /// ARKit blendshape weights and rotations as a Live Link Face take (`.arkit.csv`).
     ArkitCsv,
     /// ARKit blendshape weights and rotations as JSON (`.arkit.json`).
     ArkitJson,

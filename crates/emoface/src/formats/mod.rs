@@ -229,16 +229,20 @@ fn bare_os_error(e: std::io::Error) -> std::io::Error {
 /// Read an animation file, choosing the format by extension.
 pub fn read_file(path: &Path) -> Result<Animation, FormatError> {
     let format = Format::from_path(path)?;
+    let text = read_text(path)?;
+    from_str(&text, format, &path.display().to_string())
+}
+
+/// A file's text, which must be UTF-8.
+pub(crate) fn read_text(path: &Path) -> Result<String, FormatError> {
     let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
         path: path.to_path_buf(),
         source,
     })?;
-    let name = path.display().to_string();
-    let text = String::from_utf8(bytes).map_err(|e| FormatError::Invalid {
-        source_name: name.clone(),
+    String::from_utf8(bytes).map_err(|e| FormatError::Invalid {
+        source_name: path.display().to_string(),
         problem: format!("not UTF-8 text ({e})"),
-    })?;
-    from_str(&text, format, &name)
+    })
 }
 
 /// Parse an animation from text; `source_name` names it in errors.
@@ -258,11 +262,16 @@ pub fn from_str(text: &str, format: Format, source_name: &str) -> Result<Animati
 }
 
 /// Lines numbered from 1; a final newline or trailing blank lines are not frames.
-fn content_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+pub(crate) fn content_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
     text.trim_end().lines().enumerate().map(|(i, l)| (i + 1, l))
 }
 
-fn parse_error(source_name: &str, line: usize, column: usize, problem: String) -> FormatError {
+pub(crate) fn parse_error(
+    source_name: &str,
+    line: usize,
+    column: usize,
+    problem: String,
+) -> FormatError {
     FormatError::Parse {
         source_name: source_name.into(),
         line,
@@ -271,7 +280,7 @@ fn parse_error(source_name: &str, line: usize, column: usize, problem: String) -
     }
 }
 
-fn parse_value(
+pub(crate) fn parse_value(
     field: &str,
     source_name: &str,
     line: usize,
