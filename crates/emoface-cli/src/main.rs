@@ -63,9 +63,11 @@ enum Command {
     /// Write an animation file for Maya, Unreal or ARKit: `emoface export anim.txt -o face.anim`.
     ///
     /// Formats (by OUT's extension, or --to): .anim is Maya's animImportExport ASCII format (one curve
-    /// per face-board attribute, 60 fps), .py a Maya Python script that keys the face board, .ue.csv
-    /// an Unreal CurveTable, .arkit.csv and .arkit.json the 52 ARKit blendshapes with head and eye
-    /// rotations. `animate` and `post` write them too, by the same extensions.
+    /// per face-board attribute, 60 fps, pasted onto the selection in the file's order), .atom the
+    /// same curves for Maya's atomImportExport (matched to the scene's nodes by name), .py a Maya
+    /// Python script that keys the face board, .ue.csv an Unreal CurveTable, .arkit.csv a Live Link
+    /// Face take and .arkit.json the 52 ARKit blendshapes with head and eye rotations. `animate` and
+    /// `post` write them too, by the same extensions.
     Export(outputs::ExportArgs),
     /// Draw an animation: `emoface preview anim.txt --audio speech.wav -o face.html`.
     ///
@@ -136,8 +138,9 @@ struct AnimateArgs {
     /// Length of the fade between timeline keys, in seconds.
     #[arg(long, default_value_t = emoface::emotion::DEFAULT_TRANSITION_S, value_name = "SECONDS")]
     transition: f64,
-    /// Output file: .txt, .csv, .json (animation), .anim, .py, .ue.csv, .arkit.csv, .arkit.json
-    /// (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on standard output.
+    /// Output file: .txt, .csv, .json (animation), .anim, .atom, .py, .ue.csv, .arkit.csv,
+    /// .arkit.json (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on
+    /// standard output.
     #[arg(short, long, value_name = "OUT", required_unless_present = "live_link")]
     output: Option<PathBuf>,
     /// Frames the mouth moves ahead of the sound (weights-free engine).
@@ -163,8 +166,9 @@ struct AnimateArgs {
 struct PostCommandArgs {
     /// Animation file to process (.txt, .csv or .json).
     input: PathBuf,
-    /// Output file: .txt, .csv, .json (animation), .anim, .py, .ue.csv, .arkit.csv, .arkit.json
-    /// (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on standard output.
+    /// Output file: .txt, .csv, .json (animation), .anim, .atom, .py, .ue.csv, .arkit.csv,
+    /// .arkit.json (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on
+    /// standard output.
     #[arg(short, long, value_name = "OUT")]
     output: PathBuf,
     #[command(flatten)]

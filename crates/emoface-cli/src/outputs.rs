@@ -58,12 +58,12 @@ pub fn write_output(
 pub struct ExportArgs {
     /// Animation file to export (.txt, .csv or .json).
     input: PathBuf,
-    /// Export format: maya-anim, maya-py, unreal, arkit-csv or arkit-json (or their extensions);
-    /// by default OUT's extension tells.
+    /// Export format: maya-anim, maya-atom, maya-py, unreal, arkit-csv or arkit-json (or their
+    /// extensions); by default OUT's extension tells.
     #[arg(long, value_name = "FORMAT")]
     to: Option<String>,
-    /// Output file: .anim (Maya), .py (Maya script), .ue.csv (Unreal CurveTable), .arkit.csv or
-    /// .arkit.json (ARKit blendshapes).
+    /// Output file: .anim or .atom (Maya), .py (Maya script), .ue.csv (Unreal CurveTable), .arkit.csv
+    /// (a Live Link Face take) or .arkit.json (ARKit blendshapes).
     #[arg(short, long, value_name = "OUT")]
     output: PathBuf,
 }

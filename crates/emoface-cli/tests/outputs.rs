@@ -25,6 +25,7 @@ fn animate_writes_every_export_and_preview_by_extension() {
     let audio = speech("speech_16k.wav");
     let mut exts = vec![
         "anim",
+        "atom",
         "py",
         "ue.csv",
         "arkit.csv",
@@ -50,6 +51,7 @@ fn animate_writes_every_export_and_preview_by_extension() {
         let text = String::from_utf8_lossy(&bytes[..bytes.len().min(64)]).into_owned();
         let looks_right = match *ext {
             "anim" => text.starts_with("animVersion 1.1;"),
+            "atom" => text.starts_with("atomVersion 1.0;"),
             "py" => text.starts_with("\"\"\"Keys a MetaHuman face board"),
             "ue.csv" => text.starts_with(",0,0.016667,"),
             "arkit.csv" => text.starts_with("Timecode,BlendshapeCount,EyeBlinkLeft,"),

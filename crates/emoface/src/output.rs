@@ -3,7 +3,7 @@
 //! | extension | [`Output`] |
 //! |---|---|
 //! | `.txt`, `.csv`, `.json` | animation formats ([`crate::formats`]) |
-//! | `.anim`, `.py`, `.ue.csv`, `.arkit.csv`, `.arkit.json` | exports ([`crate::exports`]) |
+//! | `.anim`, `.atom`, `.py`, `.ue.csv`, `.arkit.csv`, `.arkit.json` | exports ([`crate::exports`]) |
 //! | `.png`, `.gif`, `.mp4`, `.html` | previews ([`crate::preview`]) |
 //!
 //! Double extensions are matched first, so `out.ue.csv` is the Unreal export and `out.csv` the CSV
@@ -34,7 +34,7 @@ pub enum Output {
 /// A file name whose extension names no output.
 #[derive(Debug, Error)]
 #[error(
-    "{0}: cannot tell the output format from the file name; use .txt, .csv or .json (animation), .anim, .py, .ue.csv, .arkit.csv or .arkit.json (exports), or .png, .gif, .mp4 or .html (previews)"
+    "{0}: cannot tell the output format from the file name; use .txt, .csv or .json (animation), .anim, .atom, .py, .ue.csv, .arkit.csv or .arkit.json (exports), or .png, .gif, .mp4 or .html (previews)"
 )]
 pub struct UnknownOutput(pub PathBuf);
 

@@ -60,99 +60,257 @@ fn export_names_and_extensions() {
     ));
 }
 
-/// One `anim` block of a .anim file.
-struct AnimCurve {
-    full: String,
-    leaf: String,
-    node: String,
-    row: String,
-    child: String,
-    attr_index: usize,
-    fields: HashMap<String, String>,
+/// A port of the text reading of Maya's devkit plug-ins: `streamIO` in
+/// `devkit/plug-ins/atomImportExport/atomNodeNameReplacer.cpp` (`animImportExport/animFileUtils.cpp`
+/// has the same methods), as in the devkit copy of DerekMRoberts/VertexJointTracker.
+struct MayaStream<'a> {
+    text: &'a [u8],
+    at: usize,
+}
+
+impl<'a> MayaStream<'a> {
+    fn new(text: &'a str) -> Self {
+        Self {
+            text: text.as_bytes(),
+            at: 0,
+        }
+    }
+    fn peek(&self) -> Option<u8> {
+        self.text.get(self.at).copied()
+    }
+    fn eof(&mut self) -> bool {
+        self.advance();
+        self.at >= self.text.len()
+    }
+    /// `advance`: skip whitespace, `;` and `#` comment lines.
+    fn advance(&mut self) {
+        while let Some(c) = self.peek() {
+            if c.is_ascii_whitespace() || c == b';' {
+                self.at += 1;
+            } else if c == b'#' {
+                self.ignore_line();
+            } else {
+                break;
+            }
+        }
+    }
+    /// `ignore(INT_MAX, '\n')`.
+    fn ignore_line(&mut self) {
+        while let Some(c) = self.peek() {
+            self.at += 1;
+            if c == b'\n' {
+                break;
+            }
+        }
+    }
+    /// `asWord`: `{` or `}` alone, else up to a space, tab or `;` (consumed); with `include_ws`, up
+    /// to `;` only. A newline does not end a word.
+    fn as_word(&mut self, include_ws: bool) -> String {
+        self.advance();
+        let start = self.at;
+        if matches!(self.peek(), Some(b'{' | b'}')) {
+            self.at += 1;
+            return String::from_utf8_lossy(&self.text[start..self.at]).into_owned();
+        }
+        while let Some(c) = self.peek() {
+            if c == b';' || (!include_ws && (c == b' ' || c == b'\t')) {
+                break;
+            }
+            self.at += 1;
+        }
+        let word = String::from_utf8_lossy(&self.text[start..self.at]).into_owned();
+        if self.peek().is_some() {
+            self.at += 1;
+        }
+        word
+    }
+    /// `asDouble`: `advance`, then `ifstream >> double`.
+    fn as_double(&mut self) -> f64 {
+        self.advance();
+        let start = self.at;
+        while let Some(c) = self.peek() {
+            if c.is_ascii_digit() || matches!(c, b'.' | b'-' | b'+' | b'e' | b'E') {
+                self.at += 1;
+            } else {
+                break;
+            }
+        }
+        let text = std::str::from_utf8(&self.text[start..self.at]).unwrap();
+        text.parse()
+            .unwrap_or_else(|_| panic!("not a number: {text:?}"))
+    }
+    /// `isNextNumeric`.
+    fn is_next_numeric(&mut self) -> bool {
+        self.advance();
+        matches!(self.peek(), Some(b'0'..=b'9' | b'.' | b'-'))
+    }
+}
+
+/// A curve read from an `animData` block: its settings and its keys as (time, value).
+#[derive(Default)]
+struct MayaCurve {
+    settings: HashMap<String, String>,
     keys: Vec<(f64, f64)>,
 }
 
-/// A strict reader of the animImportExport ASCII format: header statements, then anim blocks.
-fn parse_anim(text: &str) -> (HashMap<String, String>, Vec<AnimCurve>) {
-    let mut header = HashMap::new();
-    let mut curves: Vec<AnimCurve> = Vec::new();
-    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
-    while let Some(line) = lines.next() {
-        if let Some(rest) = line.strip_prefix("anim ") {
-            let rest = rest.strip_suffix(';').expect("anim line ends with ;");
-            let t: Vec<&str> = rest.split_whitespace().collect();
-            assert_eq!(
-                t.len(),
-                6,
-                "anim <full> <leaf> <node> <row> <child> <attr>: {line}"
-            );
-            assert_eq!(lines.next(), Some("animData {"));
-            let mut fields = HashMap::new();
-            let mut keys = Vec::new();
-            loop {
-                let l = lines.next().expect("animData closes");
-                if l == "keys {" {
-                    loop {
-                        let k = lines.next().expect("keys close");
-                        if k == "}" {
-                            break;
-                        }
-                        let k = k.strip_suffix(';').expect("key ends with ;");
-                        let f: Vec<&str> = k.split_whitespace().collect();
-                        assert_eq!(
-                            f.len(),
-                            7,
-                            "time value in out tanLock weightLock breakdown: {k}"
-                        );
-                        assert_eq!(&f[2..], ["linear", "linear", "1", "1", "0"]);
-                        keys.push((f[0].parse().unwrap(), f[1].parse().unwrap()));
-                    }
-                } else if l == "}" {
-                    break;
-                } else {
-                    let l = l.strip_suffix(';').expect("animData statement ends with ;");
-                    let (k, v) = l.split_once(' ').expect("keyword value");
-                    fields.insert(k.to_string(), v.to_string());
-                }
+/// `readAnimCurve` of animFileUtils.cpp and atomFileUtils.cpp (the same code): keywords up to `keys`,
+/// then one key a line (`time value inTangent outTangent tanLocked weightLocked breakdown`) up to
+/// `}`, then the `}` closing `animData`. Where the plug-in reports an error, this panics.
+fn read_anim_curve(r: &mut MayaStream) -> MayaCurve {
+    let mut curve = MayaCurve::default();
+    loop {
+        assert!(!r.eof(), "end of file inside animData");
+        let word = r.as_word(false);
+        match word.as_str() {
+            "input" | "output" | "preInfinity" | "postInfinity" | "inputUnit" | "outputUnit"
+            | "tangentAngleUnit" => {
+                let value = r.as_word(false);
+                curve.settings.insert(word, value);
             }
-            curves.push(AnimCurve {
-                full: t[0].into(),
-                leaf: t[1].into(),
-                node: t[2].into(),
-                row: t[3].into(),
-                child: t[4].into(),
-                attr_index: t[5].parse().unwrap(),
-                fields,
-                keys,
-            });
-        } else {
-            assert!(
-                curves.is_empty(),
-                "header statement after the curves: {line}"
-            );
-            let l = line
-                .strip_suffix(';')
-                .expect("header statement ends with ;");
-            let (k, v) = l.split_once(' ').expect("keyword value");
-            header.insert(k.to_string(), v.to_string());
+            "weighted" => {
+                let value = r.as_double();
+                curve.settings.insert(word, value.to_string());
+            }
+            "keys" => {
+                r.ignore_line();
+                break;
+            }
+            "{" => continue,
+            other => panic!("kUnknownKeyword: {other:?} in animData"),
         }
     }
-    (header, curves)
+    r.advance();
+    while r.peek() != Some(b'}') {
+        assert!(r.peek().is_some(), "end of file inside keys");
+        let time = r.as_double();
+        let value = r.as_double();
+        let tangents = (r.as_word(false), r.as_word(false));
+        // Fixed tangents would be followed by angles and weights: emoface writes linear ones.
+        assert_eq!(tangents, ("linear".to_string(), "linear".to_string()));
+        let locks = (r.as_double(), r.as_double(), r.as_double());
+        assert_eq!(
+            locks,
+            (1.0, 1.0, 0.0),
+            "tangents and weights locked, no breakdown"
+        );
+        curve.keys.push((time, value));
+        r.ignore_line();
+        r.advance();
+    }
+    r.ignore_line();
+    r.advance();
+    assert_eq!(
+        r.peek(),
+        Some(b'}'),
+        "kMissingBrace: animData is not closed"
+    );
+    r.ignore_line();
+    curve
 }
 
-#[test]
-fn maya_anim_has_one_curve_per_attribute_with_every_frame_keyed_at_ntscf() {
-    let anim = varied(37, 60);
-    let text = exports::to_string(&anim, Export::MayaAnim).unwrap();
-    let (header, curves) = parse_anim(&text);
-    assert_eq!(header["animVersion"], "1.1");
-    assert!(header.contains_key("mayaVersion"));
-    assert_eq!(header["timeUnit"], "ntscf");
-    assert_eq!(header["linearUnit"], "cm");
-    assert_eq!(header["angularUnit"], "deg");
-    assert_eq!(header["startTime"], "0");
-    assert_eq!(header["endTime"], "36");
+/// The header statements both readers take (`readHeader` of animFileUtils.cpp and atomFileUtils.cpp),
+/// up to the first other word, which is returned.
+fn read_maya_header(r: &mut MayaStream) -> (HashMap<String, String>, String) {
+    let mut header = HashMap::new();
+    loop {
+        let word = r.as_word(false);
+        let value = match word.as_str() {
+            "animVersion" | "atomVersion" | "timeUnit" | "linearUnit" | "angularUnit" => {
+                r.as_word(false)
+            }
+            "mayaVersion" | "mayaSceneFile" => r.as_word(true),
+            "startTime" | "endTime" | "startUnitless" | "endUnitless" => r.as_double().to_string(),
+            _ => return (header, word),
+        };
+        header.insert(word, value);
+    }
+}
 
+/// One curve as Maya's clipboard holds it (`MAnimCurveClipboardItem`): the addressing info and the
+/// names, as the readers set them.
+struct ClipboardItem {
+    node: String,
+    full: String,
+    leaf: String,
+    row: u32,
+    child_count: u32,
+    attr: u32,
+    curve: MayaCurve,
+}
+
+/// `animReader::readClipboard` (animFileUtils.cpp): header, then `anim [full [leaf node]] row child
+/// attr;` statements, each followed by `animData` (a curve) or not (a place holder).
+fn read_anim_file(text: &str) -> (HashMap<String, String>, Vec<ClipboardItem>) {
+    let mut r = MayaStream::new(text);
+    let (header, mut word) = read_maya_header(&mut r);
+    assert!(
+        header.contains_key("animVersion"),
+        "kMissingKeyword animVersion"
+    );
+    let mut items = Vec::new();
+    loop {
+        match word.as_str() {
+            "anim" => {
+                let (mut full, mut leaf, mut node) = (String::new(), String::new(), String::new());
+                if !r.is_next_numeric() {
+                    full = r.as_word(false);
+                    if !r.is_next_numeric() {
+                        leaf = r.as_word(false);
+                        node = r.as_word(false);
+                    }
+                }
+                let (row, child_count, attr) = (r.as_double(), r.as_double(), r.as_double());
+                let next = r.as_word(false);
+                assert_eq!(
+                    next, "animData",
+                    "{node}.{leaf}: a curve, not a place holder"
+                );
+                items.push(ClipboardItem {
+                    node,
+                    full,
+                    leaf,
+                    row: row as u32,
+                    child_count: child_count as u32,
+                    attr: attr as u32,
+                    curve: read_anim_curve(&mut r),
+                });
+            }
+            "" if r.eof() => break,
+            other => panic!("kUnknownKeyword: {other:?}"),
+        }
+        if r.eof() {
+            break;
+        }
+        word = r.as_word(false);
+    }
+    (header, items)
+}
+
+/// What `pasteKey` does with a clipboard read from a `.anim` onto the selected objects: row `r` goes
+/// to the `r`-th selected object (Maya's clipboard is a table of one row per object; the plug-in keeps
+/// each item's row with `setAddressingInfo`). Returns `node.attribute` per item.
+fn paste_by_row(items: &[ClipboardItem], selection: &[String]) -> Vec<String> {
+    items
+        .iter()
+        .map(|i| format!("{}.{}", selection[i.row as usize], i.leaf))
+        .collect()
+}
+
+/// The selection the README's snippet makes: each node in the order the `.anim` first names it.
+fn selection_in_file_order(text: &str) -> Vec<String> {
+    let mut nodes: Vec<String> = Vec::new();
+    for line in text.lines().filter(|l| l.starts_with("anim ")) {
+        let node = line.split_whitespace().nth(3).unwrap().to_string();
+        if !nodes.contains(&node) {
+            nodes.push(node);
+        }
+    }
+    nodes
+}
+
+/// Check the curves of every face-board attribute against the animation: one per attribute, every
+/// frame keyed at Maya frame `t` with its value, the later tongue-tip column winning.
+fn check_curves(anim: &Animation, curves: &[(String, &MayaCurve)]) {
     let attrs = attribute_map();
     assert_eq!(curves.len(), attrs.len());
     assert_eq!(
@@ -160,19 +318,9 @@ fn maya_anim_has_one_curve_per_attribute_with_every_frame_keyed_at_ntscf() {
         CONTROL_COUNT - 2,
         "174 columns, two duplicated"
     );
-    let mut seen = HashMap::new();
-    let mut per_node: HashMap<&str, usize> = HashMap::new();
-    for c in &curves {
-        assert_eq!(c.full, format!("translate.{}", c.leaf));
-        assert!(c.leaf == "translateX" || c.leaf == "translateY");
-        assert_eq!((c.row.as_str(), c.child.as_str()), ("0", "0"));
-        let next = per_node.entry(&c.node).or_insert(0);
-        assert_eq!(
-            c.attr_index, *next,
-            "{}: attributes numbered per node",
-            c.node
-        );
-        *next += 1;
+    let mut seen = std::collections::HashSet::new();
+    for (name, c) in curves {
+        assert!(seen.insert(name.clone()), "{name} twice");
         for (k, v) in [
             ("input", "time"),
             ("output", "linear"),
@@ -180,12 +328,10 @@ fn maya_anim_has_one_curve_per_attribute_with_every_frame_keyed_at_ntscf() {
             ("preInfinity", "constant"),
             ("postInfinity", "constant"),
         ] {
-            assert_eq!(c.fields[k], v);
+            assert_eq!(c.settings[k], v, "{name} {k}");
         }
-        let name = format!("{}-{}", c.node, c.leaf);
-        assert!(seen.insert(name.clone(), ()).is_none(), "{name} twice");
-        let column = attrs[name.as_str()];
-        assert_eq!(c.keys.len(), 37);
+        let column = attrs[name.replace('.', "-").as_str()];
+        assert_eq!(c.keys.len(), anim.len());
         for (t, &(time, value)) in c.keys.iter().enumerate() {
             assert_eq!(time, t as f64, "frame t keyed at Maya frame t");
             let want = f64::from(anim.frames()[t][column]);
@@ -195,13 +341,12 @@ fn maya_anim_has_one_curve_per_attribute_with_every_frame_keyed_at_ntscf() {
             );
         }
     }
-    // The later tongue-tip column is the attribute's value.
     let tip: Vec<usize> = Rig::metahuman()
         .indices_of("CTRL_C_tongue_tip-translateX")
         .collect();
-    let c = curves
+    let (_, c) = curves
         .iter()
-        .find(|c| c.node == "CTRL_C_tongue_tip" && c.leaf == "translateX")
+        .find(|(n, _)| n == "CTRL_C_tongue_tip.translateX")
         .unwrap();
     assert_ne!(anim.frames()[3][tip[0]], anim.frames()[3][tip[1]]);
     assert!(close(
@@ -212,12 +357,180 @@ fn maya_anim_has_one_curve_per_attribute_with_every_frame_keyed_at_ntscf() {
 }
 
 #[test]
+fn maya_anim_pastes_every_curve_onto_its_own_control() {
+    let anim = varied(37, 60);
+    let text = exports::to_string(&anim, Export::MayaAnim).unwrap();
+    let (header, items) = read_anim_file(&text);
+    assert_eq!(header["animVersion"], "1.1");
+    assert!(header.contains_key("mayaVersion"));
+    assert_eq!(header["timeUnit"], "ntscf");
+    assert_eq!(header["linearUnit"], "cm");
+    assert_eq!(header["angularUnit"], "deg");
+    assert_eq!(header["startTime"], "0");
+    assert_eq!(header["endTime"], "36");
+
+    // As animWriter::writeAnim writes a clipboard copied from a flat selection: one row per object,
+    // in order, no children, each object's curves numbered from 0.
+    let selection = selection_in_file_order(&text);
+    let mut next_attr: HashMap<&str, u32> = HashMap::new();
+    for (i, item) in items.iter().enumerate() {
+        assert_eq!(item.full, format!("translate.{}", item.leaf));
+        assert!(item.leaf == "translateX" || item.leaf == "translateY");
+        assert_eq!(item.child_count, 0);
+        assert_eq!(
+            selection[item.row as usize], item.node,
+            "row {} is its node",
+            item.row
+        );
+        let attr = next_attr.entry(&item.node).or_insert(0);
+        assert_eq!(item.attr, *attr, "{}: curves numbered per node", item.node);
+        *attr += 1;
+        if i > 0 {
+            let step = item.row - items[i - 1].row;
+            assert!(step <= 1, "rows go up one object at a time");
+        }
+    }
+    assert_eq!(
+        items.last().unwrap().row as usize + 1,
+        selection.len(),
+        "one row per face-board node"
+    );
+    // Pasted onto the controls selected in the file's order, every curve reaches its attribute.
+    let pasted = paste_by_row(&items, &selection);
+    let curves: Vec<(String, &MayaCurve)> = pasted
+        .into_iter()
+        .zip(items.iter().map(|i| &i.curve))
+        .collect();
+    for ((name, _), item) in curves.iter().zip(&items) {
+        assert_eq!(*name, format!("{}.{}", item.node, item.leaf));
+    }
+    check_curves(&anim, &curves);
+}
+
+#[test]
 fn maya_anim_of_a_30_fps_animation_keeps_its_times() {
     let anim = varied(5, 30);
-    let (header, curves) = parse_anim(&exports::to_string(&anim, Export::MayaAnim).unwrap());
+    let (header, items) = read_anim_file(&exports::to_string(&anim, Export::MayaAnim).unwrap());
     assert_eq!(header["endTime"], "8");
-    let times: Vec<f64> = curves[0].keys.iter().map(|k| k.0).collect();
+    let times: Vec<f64> = items[0].curve.keys.iter().map(|k| k.0).collect();
     assert_eq!(times, [0.0, 2.0, 4.0, 6.0, 8.0]);
+}
+
+/// `atomNodeNameReplacer::findNode` with `match=string` (eSearchReplace, atomNodeNameReplacer.cpp):
+/// the file's node name with `search` replaced and `prefix` added must name a node of the scene that
+/// is selected; otherwise `readNodes` skips the node's block.
+fn find_node_by_name(name: &str, prefix: &str, selected_scene: &[String]) -> Option<String> {
+    let name = format!("{prefix}{name}");
+    selected_scene.contains(&name).then_some(name)
+}
+
+/// `atomReader::readAtom` / `readNodes` (atomFileUtils.cpp) with name matching: the header (where
+/// `atomVersion` is required), then `dagNode { name depth childCount; anim full leaf attr [layer];
+/// animData {...} ... }` blocks. Returns the header and the clipboard items, named after the scene's
+/// nodes.
+fn read_atom_file(
+    text: &str,
+    prefix: &str,
+    selected_scene: &[String],
+) -> (HashMap<String, String>, Vec<ClipboardItem>) {
+    let mut r = MayaStream::new(text);
+    let (header, mut word) = read_maya_header(&mut r);
+    assert!(
+        header.contains_key("atomVersion"),
+        "kMissingKeyword atomVersion"
+    );
+    let mut items = Vec::new();
+    let (mut node, mut depth, mut child_count) = (None::<String>, 0, 0);
+    loop {
+        match word.as_str() {
+            "dagNode" | "node" | "shape" | "animLayer" => {
+                assert_eq!(r.as_word(false), "{");
+                let name = r.as_word(false);
+                depth = r.as_double() as u32;
+                child_count = r.as_double() as u32;
+                node = find_node_by_name(&name, prefix, selected_scene);
+                assert!(
+                    node.is_some(),
+                    "{name}: not found in the scene, its keys would be skipped"
+                );
+            }
+            "anim" => {
+                let node = node.clone().expect("an anim statement inside a node block");
+                let (mut full, mut leaf) = (String::new(), String::new());
+                if !r.is_next_numeric() {
+                    full = r.as_word(false);
+                    if !r.is_next_numeric() {
+                        leaf = r.as_word(false);
+                    }
+                }
+                let attr = r.as_double() as u32;
+                // A word before the `;` would be an animation layer.
+                assert_eq!(r.peek(), Some(b';'), "{node}.{leaf}: no layer");
+                assert_eq!(r.as_word(false), "animData", "{node}.{leaf}: a curve");
+                items.push(ClipboardItem {
+                    node,
+                    full,
+                    leaf,
+                    row: depth,
+                    child_count,
+                    attr,
+                    curve: read_anim_curve(&mut r),
+                });
+            }
+            "}" => node = None,
+            other => panic!("kUnknownKeyword: {other:?}"),
+        }
+        if r.eof() {
+            break;
+        }
+        word = r.as_word(false);
+    }
+    (header, items)
+}
+
+#[test]
+fn maya_atom_reaches_every_control_by_name() {
+    let anim = varied(37, 60);
+    let text = exports::to_string(&anim, Export::MayaAtom).unwrap();
+    assert!(
+        text.starts_with("atomVersion 1.0;\n"),
+        "atomWriter::writeHeader's first line"
+    );
+    // A referenced MetaHuman: the face board under the namespace MH:, every control selected, and
+    // the import's prefix option MH:.
+    let nodes = selection_in_file_order(&exports::to_string(&anim, Export::MayaAnim).unwrap());
+    let scene: Vec<String> = nodes.iter().map(|n| format!("MH:{n}")).collect();
+    let (header, items) = read_atom_file(&text, "MH:", &scene);
+    assert_eq!(header["atomVersion"], "1.0");
+    assert_eq!(header["timeUnit"], "ntscf");
+    assert_eq!(header["linearUnit"], "cm");
+    assert_eq!(header["startTime"], "0");
+    assert_eq!(header["endTime"], "36");
+    let mut next_attr: HashMap<&str, u32> = HashMap::new();
+    for item in &items {
+        assert_eq!(item.full, format!("translate.{}", item.leaf));
+        assert_eq!(
+            (item.row, item.child_count),
+            (0, 0),
+            "depth and children unused by name"
+        );
+        let attr = next_attr.entry(&item.node).or_insert(0);
+        assert_eq!(item.attr, *attr, "{}: curves numbered per node", item.node);
+        *attr += 1;
+    }
+    assert_eq!(
+        next_attr.len(),
+        nodes.len(),
+        "every face-board node has its block"
+    );
+    let curves: Vec<(String, &MayaCurve)> = items
+        .iter()
+        .map(|i| {
+            let node = i.node.strip_prefix("MH:").unwrap();
+            (format!("{node}.{}", i.leaf), &i.curve)
+        })
+        .collect();
+    check_curves(&anim, &curves);
 }
 
 /// The text of a Python list assignment `NAME = [ ... ]` (up to the `]` that starts a line).

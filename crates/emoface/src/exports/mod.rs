@@ -2,7 +2,8 @@
 //!
 //! | [`Export`] | extension | what it is |
 //! |---|---|---|
-//! | Maya `.anim` | `.anim` | animImportExport ASCII: one curve per face-board attribute, `timeUnit ntscf` (60 fps) |
+//! | Maya `.anim` | `.anim` | animImportExport ASCII: one curve per face-board attribute, `timeUnit ntscf` (60 fps), pasted onto the selection in the file's order |
+//! | Maya ATOM | `.atom` | atomImportExport: the same curves in one block per node, matched to the scene by name |
 //! | Maya Python | `.py` | a script that keys the face board with `maya.cmds`, for users without the plug-in |
 //! | Unreal | `.ue.csv` | a CurveTable CSV: a row of times in seconds, then one row per attribute |
 //! | ARKit CSV | `.arkit.csv` | a Live Link Face take: timecode, count, the 52 ARKit blendshapes and 9 head/eye rotations per frame |
@@ -17,6 +18,7 @@
 
 pub mod arkit;
 pub mod maya_anim;
+pub mod maya_atom;
 pub mod maya_py;
 pub mod unreal;
 
@@ -34,6 +36,8 @@ use crate::rig::Rig;
 pub enum Export {
     /// Maya animImportExport ASCII (`.anim`).
     MayaAnim,
+    /// Maya atomImportExport (`.atom`).
+    MayaAtom,
     /// Maya Python script keying the face board (`.py`).
     MayaPython,
     /// Unreal Engine CurveTable CSV (`.ue.csv`).
@@ -48,11 +52,11 @@ pub enum Export {
 #[derive(Debug, Error)]
 pub enum ExportError {
     #[error(
-        "unknown export format {0:?}; use maya-anim, maya-py, unreal, arkit-csv or arkit-json (or their extensions .anim, .py, .ue.csv, .arkit.csv, .arkit.json)"
+        "unknown export format {0:?}; use maya-anim, maya-atom, maya-py, unreal, arkit-csv or arkit-json (or their extensions .anim, .atom, .py, .ue.csv, .arkit.csv, .arkit.json)"
     )]
     UnknownName(String),
     #[error(
-        "{0}: cannot tell the export format from the file name; use .anim, .py, .ue.csv, .arkit.csv or .arkit.json"
+        "{0}: cannot tell the export format from the file name; use .anim, .atom, .py, .ue.csv, .arkit.csv or .arkit.json"
     )]
     UnknownExtension(PathBuf),
     #[error("the animation has no frames; there is nothing to export")]
@@ -63,8 +67,9 @@ pub enum ExportError {
 
 impl Export {
     /// Every export, in documentation order.
-    pub const ALL: [Export; 5] = [
+    pub const ALL: [Export; 6] = [
         Export::MayaAnim,
+        Export::MayaAtom,
         Export::MayaPython,
         Export::UnrealCurveTable,
         Export::ArkitCsv,
@@ -75,6 +80,7 @@ impl Export {
     pub fn name(self) -> &'static str {
         match self {
             Export::MayaAnim => "maya-anim",
+            Export::MayaAtom => "maya-atom",
             Export::MayaPython => "maya-py",
             Export::UnrealCurveTable => "unreal",
             Export::ArkitCsv => "arkit-csv",
@@ -86,6 +92,7 @@ impl Export {
     pub fn extension(self) -> &'static str {
         match self {
             Export::MayaAnim => "anim",
+            Export::MayaAtom => "atom",
             Export::MayaPython => "py",
             Export::UnrealCurveTable => "ue.csv",
             Export::ArkitCsv => "arkit.csv",
@@ -136,6 +143,7 @@ pub fn to_string(anim: &Animation, export: Export) -> Result<String, ExportError
     }
     Ok(match export {
         Export::MayaAnim => maya_anim::to_string(anim),
+        Export::MayaAtom => maya_atom::to_string(anim),
         Export::MayaPython => maya_py::to_string(anim),
         Export::UnrealCurveTable => unreal::to_string(anim),
         Export::ArkitCsv => arkit::csv_string(anim),
