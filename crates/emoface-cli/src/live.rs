@@ -3,6 +3,7 @@
 use std::io::Read;
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -135,8 +136,13 @@ pub struct LiveArgs {
     /// Live Link Face receiver (Unreal's Live Link source), e.g. 127.0.0.1:11111.
     #[arg(long, value_name = "ADDR")]
     live_link: SocketAddr,
-    /// Subject name Unreal shows for this source.
-    #[arg(long, default_value = "emoface")]
+    /// Subject name Unreal shows for the Live Link source.
+    #[arg(
+        long = "live-link-subject",
+        alias = "subject",
+        default_value = "emoface",
+        value_name = "NAME"
+    )]
     subject: String,
     /// Audio chunk size in milliseconds (a file is fed at real-time pace, chunk by chunk).
     #[arg(long, default_value_t = 10)]
@@ -154,7 +160,7 @@ pub fn live(args: LiveArgs) -> Result<()> {
         bail!("--chunk-ms must be at least 1");
     }
     let engine = args.engine.engine()?;
-    let mut sender = LiveLinkSender::new(args.live_link, &args.subject)?;
+    let sender = LiveLinkSender::new(args.live_link, &args.subject)?;
     let stdin = args.audio.as_os_str() == "-";
     let rate = match (stdin, args.rate) {
         (false, Some(_)) => {
@@ -169,8 +175,53 @@ pub fn live(args: LiveArgs) -> Result<()> {
         args.subject,
         live.latency_s() * 1e3
     );
+    // Frames come out of the stream when a chunk of audio arrives, so up to a chunk apart from
+    // their place on the 60 fps grid: holding the first frame back by a chunk lets every frame
+    // after it leave on its own deadline.
+    let hold = Duration::from_millis(args.chunk_ms);
+    let (frames, paced) = mpsc::channel::<emoface::Frame>();
+    std::thread::scope(|scope| {
+        let link = scope.spawn(move || pace(sender, paced, hold));
+        // A send fails only once the link thread has stopped; its error is the one to report.
+        let fed = feed(&args, rate, &mut live, &mut |f| frames.send(f).is_ok());
+        drop(frames);
+        let sent = link
+            .join()
+            .map_err(|_| anyhow::anyhow!("the Live Link sender stopped unexpectedly"))??;
+        fed?;
+        eprintln!("sent {sent} frames");
+        Ok(())
+    })
+}
+
+/// Send the frames that arrive on `frames` at an even 60 fps, the first `hold` after it arrives
+/// (`LiveLinkSender::send_paced`: absolute deadlines, restarted by a late frame). Returns the number
+/// of frames sent.
+fn pace(
+    mut sender: LiveLinkSender,
+    frames: mpsc::Receiver<emoface::Frame>,
+    hold: Duration,
+) -> Result<u64> {
+    for (i, frame) in frames.into_iter().enumerate() {
+        if i == 0 {
+            std::thread::sleep(hold);
+        }
+        sender.send_paced(&frame)?;
+    }
+    Ok(sender.frames_sent())
+}
+
+/// Push the audio (a file at real-time pace, or raw PCM from standard input) through the stream,
+/// handing each frame to `emit`; stops early when `emit` returns false.
+fn feed(
+    args: &LiveArgs,
+    rate: u32,
+    live: &mut LiveStream<'_>,
+    emit: &mut dyn FnMut(emoface::Frame) -> bool,
+) -> Result<()> {
     let chunk = (u64::from(rate) * args.chunk_ms / 1000).max(1) as usize;
-    if stdin {
+    let mut emit_all = |frames: Vec<emoface::Frame>| frames.into_iter().all(&mut *emit);
+    if args.audio.as_os_str() == "-" {
         let mut stdin = std::io::stdin().lock();
         let mut bytes = vec![0u8; chunk * 2];
         let mut odd: Option<u8> = None;
@@ -193,8 +244,8 @@ pub fn live(args: LiveArgs) -> Result<()> {
                 .chunks_exact(2)
                 .map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0)
                 .collect();
-            for f in live.push(&samples)? {
-                sender.send(&f)?;
+            if !emit_all(live.push(&samples)?) {
+                return Ok(());
             }
         }
     } else {
@@ -206,14 +257,11 @@ pub fn live(args: LiveArgs) -> Result<()> {
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
-            for f in live.push(c)? {
-                sender.send(&f)?;
+            if !emit_all(live.push(c)?) {
+                return Ok(());
             }
         }
     }
-    for f in live.finish()? {
-        sender.send(&f)?;
-    }
-    eprintln!("sent {} frames", sender.frames_sent());
+    emit_all(live.finish()?);
     Ok(())
 }

@@ -253,9 +253,15 @@ fn help_teaches_the_commands() {
         "--no-gaze",
         "--blink-mu",
         "happy:0.6",
+        "--live-link-subject",
     ] {
         assert!(text.contains(word), "{word}");
     }
+    // `live` takes the subject under the same name; its old `--subject` is a hidden alias.
+    let out = emoface(&["live", "--help"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("--live-link-subject"), "{text}");
+    assert!(!text.contains("--subject"), "{text}");
 }
 
 /// Runs a command that must fail: one `error:` line on stderr, non-zero exit, no panic, no output file.
@@ -547,6 +553,8 @@ fn live_streams_a_clip_to_live_link_over_udp() {
             "happy",
             "--live-link",
             &addr,
+            "--live-link-subject",
+            "take1",
             "--chunk-ms",
             "20",
         ])
@@ -555,7 +563,7 @@ fn live_streams_a_clip_to_live_link_over_udp() {
         .unwrap();
     let (n, _) = wav_samples(&audio);
     let expected = n * 60 / 16000;
-    let frames = live_link_frames(&receiver, expected);
+    let frames = live_link_frames(&receiver, expected, "take1");
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(
@@ -569,7 +577,7 @@ fn live_streams_a_clip_to_live_link_over_udp() {
 /// number is the time of day), checking each packet's length. The layout is the one Unreal's
 /// `FAppleARKitLiveLinkRemoteListener` reads: u8 version, then the device id and the subject as an
 /// i32 big-endian length and the bytes, then the frame number.
-fn live_link_frames(receiver: &std::net::UdpSocket, count: usize) -> Vec<i32> {
+fn live_link_frames(receiver: &std::net::UdpSocket, count: usize, subject: &str) -> Vec<i32> {
     let mut buf = [0u8; 2048];
     let mut frames = Vec::new();
     while frames.len() < count {
@@ -578,6 +586,7 @@ fn live_link_frames(receiver: &std::net::UdpSocket, count: usize) -> Vec<i32> {
         let id_len = i32::from_be_bytes(buf[1..5].try_into().unwrap()) as usize;
         let at = 5 + id_len;
         let name_len = i32::from_be_bytes(buf[at..at + 4].try_into().unwrap()) as usize;
+        assert_eq!(&buf[at + 4..at + 4 + name_len], subject.as_bytes());
         let at = at + 4 + name_len;
         frames.push(i32::from_be_bytes(buf[at..at + 4].try_into().unwrap()));
         assert_eq!(buf[at + 16], 61);
@@ -607,13 +616,15 @@ fn animate_plays_a_clip_to_live_link_in_real_time() {
             "sad",
             "--live-link",
             &addr,
+            "--live-link-subject",
+            "take2",
         ])
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     let (n, _) = wav_samples(&audio);
     let expected = n * 60 / 16000;
-    let frames = live_link_frames(&receiver, expected);
+    let frames = live_link_frames(&receiver, expected, "take2");
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(frames, (0..expected as i32).collect::<Vec<_>>());
@@ -650,7 +661,9 @@ fn live_takes_raw_pcm_at_any_rate_and_the_neural_engine() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../emoface-neural/tests/fixtures/tiny_a.pth");
     for engine in [vec![], vec!["--model", model.to_str().unwrap()]] {
         let mut child = Command::new(env!("CARGO_BIN_EXE_emoface"))
+            // `--subject`, the flag's old spelling, still works.
             .args(["live", "-", "--rate", "48000", "--live-link", &addr])
+            .args(["--subject", "mic"])
             .args(&engine)
             .stdin(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
@@ -661,7 +674,7 @@ fn live_takes_raw_pcm_at_any_rate_and_the_neural_engine() {
         std::thread::spawn(move || stdin.write_all(&pcm).unwrap());
         // round(n / 3) samples at 16 kHz.
         let expected = (2 * n + 3) / 6 * 60 / 16000;
-        let frames = live_link_frames(&receiver, expected);
+        let frames = live_link_frames(&receiver, expected, "mic");
         let out = child.wait_with_output().unwrap();
         assert!(out.status.success(), "{engine:?}: {}", stderr(&out));
         assert_eq!(

@@ -122,8 +122,13 @@ pub struct LiveLinkSender {
     sent: u64,
     /// Local time of day, in seconds, at which the first frame was sent.
     start_of_day_s: Option<f64>,
-    clock: Option<Instant>,
+    /// When frame number `.1` is due: the pacing clock's anchor.
+    clock: Option<(Instant, u64)>,
 }
+
+/// A frame that reaches [`LiveLinkSender::send_paced`] later than this after its deadline restarts
+/// the clock at itself: half a frame, so that the sleeps' overshoot never moves the clock.
+const LATE: Duration = Duration::from_micros(8_333);
 
 impl LiveLinkSender {
     /// A sender to `addr` under a subject name (the name Unreal lists, e.g. "emoface").
@@ -168,12 +173,18 @@ impl LiveLinkSender {
     }
 
     /// Send one frame at its time on a 60 fps clock that starts with the first frame, sleeping until
-    /// then. The deadlines are absolute (frame `n` at `n / 60` s), so a frame that is late leaves at
-    /// once and the frames after it keep the even spacing.
+    /// then. The deadlines are absolute (frame `n` at `n / 60` s after the clock's start), so the
+    /// spacing stays an even 16.7 ms whatever each sleep overshoots. A frame that comes more than half
+    /// a frame after its deadline (a stream that stalled, or computes in bursts) leaves at once and
+    /// restarts the clock, so that the frames after it keep the even spacing instead of catching up
+    /// in a burst.
     pub fn send_paced(&mut self, frame: &Frame) -> Result<(), LiveLinkError> {
-        let start = *self.clock.get_or_insert_with(Instant::now);
-        let due = start + Duration::from_secs_f64(self.sent as f64 / f64::from(FPS));
-        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+        let now = Instant::now();
+        let (start, first) = *self.clock.get_or_insert((now, self.sent));
+        let due = start + Duration::from_secs_f64((self.sent - first) as f64 / f64::from(FPS));
+        if now > due + LATE {
+            self.clock = Some((now, self.sent));
+        } else if let Some(wait) = due.checked_duration_since(now) {
             std::thread::sleep(wait);
         }
         self.send(frame)
