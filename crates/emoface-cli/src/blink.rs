@@ -122,7 +122,8 @@ pub struct DetectorArgs {
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum FormatArg {
-    /// OpenFace when the first row names an x_0 column, plain otherwise.
+    /// OpenFace when the first row names OpenFace columns (x_0, frame, confidence, success, AU01_r,
+    /// ...), plain otherwise.
     Auto,
     /// OpenFace 2.x CSV (header with frame, timestamp, confidence, success, x_0..x_67, y_0..y_67).
     Openface,

@@ -655,6 +655,23 @@ fn malformed_landmark_files_name_file_line_and_column() {
             LandmarkFormat::OpenFace,
             vec!["line 1", "x_0"],
         ),
+        // OpenFace 2.2 run with -aus only: recognised as OpenFace by its columns, and the error
+        // names the missing landmark columns rather than a count of values.
+        (
+            format!(
+                "frame, face_id, timestamp, confidence, success, {}\n1, 0, 0.0, 0.98, 1, {}\n",
+                ["AU01_r", "AU02_r", "AU04_r", "AU45_c"].join(", "),
+                row("0.5", 4)
+            ),
+            plain,
+            vec![
+                "line 1",
+                "x_0..x_67",
+                "y_0..y_67",
+                "4 action-unit columns",
+                "-2Dfp",
+            ],
+        ),
     ];
     for (text, format, needles) in cases {
         let err = landmark_error(&text, format);

@@ -37,7 +37,8 @@ const MAX_FRAME_JUMP: u64 = 10_000_000;
 /// Which landmark format a file is in.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum LandmarkFormat {
-    /// OpenFace when the first row names an `x_0` column, plain otherwise.
+    /// OpenFace when the first row names OpenFace columns (`x_0`, `frame`, `confidence`, `success`,
+    /// an action unit such as `AU01_r`, ...), plain otherwise.
     #[default]
     Auto,
     /// OpenFace 2.x CSV with a header.
@@ -115,9 +116,7 @@ pub fn parse_landmarks(text: &str, path: &Path, options: &ReadOptions) -> Result
         });
     };
     let format = match options.format {
-        LandmarkFormat::Auto if first.split(',').any(|f| f.trim() == "x_0") => {
-            LandmarkFormat::OpenFace
-        }
+        LandmarkFormat::Auto if is_openface_header(first) => LandmarkFormat::OpenFace,
         LandmarkFormat::Auto => LandmarkFormat::Plain,
         f => f,
     };
@@ -125,6 +124,21 @@ pub fn parse_landmarks(text: &str, path: &Path, options: &ReadOptions) -> Result
         LandmarkFormat::OpenFace => parse_openface(rows, path, options.min_confidence),
         _ => parse_plain(rows, path),
     }
+}
+
+/// Columns OpenFace writes ahead of its features: a first row naming one of them, a landmark or an
+/// action unit (`AU01_r`, `AU45_c`) is an OpenFace header, whose missing columns can then be named.
+const OPENFACE_COLUMNS: [&str; 5] = ["frame", "face_id", "timestamp", "confidence", "success"];
+
+fn is_openface_header(first: &str) -> bool {
+    first
+        .split(',')
+        .map(str::trim)
+        .any(|f| f == "x_0" || OPENFACE_COLUMNS.contains(&f) || is_action_unit(f))
+}
+
+fn is_action_unit(name: &str) -> bool {
+    name.starts_with("AU") && (name.ends_with("_r") || name.ends_with("_c"))
 }
 
 /// `None` when any coordinate is not finite: trackers write NaN for a face they lost.
@@ -223,6 +237,23 @@ impl OpenFaceColumns {
                     None => missing.push(name),
                 }
             }
+        }
+        if missing.len() == 2 * LANDMARK_COUNT {
+            let action_units = names.iter().filter(|n| is_action_unit(n)).count();
+            let has = if action_units > 0 {
+                format!(" (it has {action_units} action-unit columns)")
+            } else {
+                String::new()
+            };
+            return Err(BlinkStatsError::Parse {
+                path: path.to_path_buf(),
+                line,
+                column: None,
+                problem: format!(
+                    "OpenFace CSV without 2-D landmarks: no columns x_0..x_67 and y_0..y_67{has}; \
+                     run OpenFace's FeatureExtraction with -2Dfp to write them"
+                ),
+            });
         }
         if !missing.is_empty() {
             const SHOWN: usize = 8;
