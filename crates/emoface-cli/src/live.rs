@@ -159,8 +159,8 @@ pub fn live(args: LiveArgs) -> Result<()> {
     if args.chunk_ms == 0 {
         bail!("--chunk-ms must be at least 1");
     }
-    let engine = args.engine.engine()?;
     let sender = LiveLinkSender::new(args.live_link, &args.subject)?;
+    let engine = args.engine.engine()?;
     let stdin = args.audio.as_os_str() == "-";
     let rate = match (stdin, args.rate) {
         (false, Some(_)) => {

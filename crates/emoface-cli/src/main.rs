@@ -238,6 +238,9 @@ fn animate(args: AnimateArgs) -> Result<()> {
         .transpose()?;
     let emotion = emotion_track(&args)?;
     let post = args.post.settings()?;
+    if args.live_link.is_some() {
+        emoface::live_link::check_subject(&args.live_link_subject)?;
+    }
     let engine: Box<dyn Engine> = match model::engine(&args.model)? {
         Some(neural) => neural,
         None => Box::new(AcousticEngine::new(AcousticSettings {

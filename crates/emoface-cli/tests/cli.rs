@@ -364,6 +364,21 @@ fn bad_arguments_give_one_clear_error_and_no_output_file() {
         &out,
         "unknown emotion",
     );
+    // Refused before the clip is animated, for `animate` and `live` alike.
+    for command in ["animate", "live"] {
+        assert_fails(
+            &[
+                command,
+                a,
+                "--live-link",
+                "127.0.0.1:9",
+                "--live-link-subject",
+                "",
+            ],
+            &out,
+            "subject name \"\": give 1 to 256 bytes",
+        );
+    }
     assert_fails(
         &["animate", a, "--emotion", "happy:1.5", "-o", o],
         &out,
@@ -581,7 +596,12 @@ fn live_link_frames(receiver: &std::net::UdpSocket, count: usize, subject: &str)
     let mut buf = [0u8; 2048];
     let mut frames = Vec::new();
     while frames.len() < count {
-        let (len, _) = receiver.recv_from(&mut buf).unwrap();
+        let len = match receiver.recv_from(&mut buf) {
+            Ok((len, _)) => len,
+            // A signal may interrupt the wait (seen once on a loaded machine): wait again.
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => panic!("no Live Link packet: {e}"),
+        };
         assert_eq!(buf[0], 6, "packet version");
         let id_len = i32::from_be_bytes(buf[1..5].try_into().unwrap()) as usize;
         let at = 5 + id_len;

@@ -42,9 +42,17 @@ pub const DEFAULT_PORT: u16 = 11111;
 /// Seconds in a day: frame numbers start again at midnight, as a time-of-day timecode does.
 const SECONDS_PER_DAY: f64 = 86_400.0;
 
+/// Longest subject name, in bytes: Unreal's receive buffer (`MAX_BLEND_SHAPE_PACKET_SIZE`) holds
+/// names of up to 256 characters, and drops the rest of a longer packet.
+pub const MAX_SUBJECT_BYTES: usize = 256;
+
 /// A problem sending Live Link packets.
 #[derive(Debug, Error)]
 pub enum LiveLinkError {
+    #[error(
+        "Live Link subject name {0:?}: give 1 to {MAX_SUBJECT_BYTES} bytes (Unreal lists the source under it)"
+    )]
+    Subject(String),
     #[error("cannot open a UDP socket to send Live Link packets to {addr}: {source}")]
     Socket {
         addr: SocketAddr,
@@ -131,8 +139,10 @@ pub struct LiveLinkSender {
 const LATE: Duration = Duration::from_micros(8_333);
 
 impl LiveLinkSender {
-    /// A sender to `addr` under a subject name (the name Unreal lists, e.g. "emoface").
+    /// A sender to `addr` under a subject name (the name Unreal lists, e.g. "emoface"; 1 to
+    /// [`MAX_SUBJECT_BYTES`] bytes).
     pub fn new(addr: SocketAddr, subject: &str) -> Result<Self, LiveLinkError> {
+        check_subject(subject)?;
         let local: SocketAddr = if addr.is_ipv4() {
             ([0, 0, 0, 0], 0).into()
         } else {
@@ -194,6 +204,14 @@ impl LiveLinkSender {
     pub fn frames_sent(&self) -> u64 {
         self.sent
     }
+}
+
+/// Check a subject name before any work: 1 to [`MAX_SUBJECT_BYTES`] bytes.
+pub fn check_subject(subject: &str) -> Result<(), LiveLinkError> {
+    if subject.is_empty() || subject.len() > MAX_SUBJECT_BYTES {
+        return Err(LiveLinkError::Subject(subject.to_string()));
+    }
+    Ok(())
 }
 
 /// A UUID-shaped id (36 characters) derived from a name (FNV-1a), stable across runs.

@@ -89,6 +89,12 @@ impl FromBuffer<'_> {
 }
 
 fn decode(bytes: &[u8]) -> Packet {
+    // `BytesRead > MIN_BLEND_SHAPE_PACKET_SIZE`: version, frame time, count, 61 floats and two
+    // one-character names (TCHAR, 2 bytes).
+    assert!(
+        bytes.len() > 1 + 16 + 1 + 61 * 4 + 2 + 2,
+        "Unreal ignores a short packet"
+    );
     let mut b = FromBuffer { bytes, at: 0 };
     let version = b.u8();
     assert_eq!(
@@ -142,8 +148,13 @@ fn round_trip(subject: &str, frames: &[Frame]) -> (Vec<Packet>, Vec<usize>, Dura
     let mut buf = [0u8; 2048];
     let mut packets = Vec::new();
     let mut sizes = Vec::new();
-    for _ in frames {
-        let (n, _) = receiver.recv_from(&mut buf).unwrap();
+    while packets.len() < frames.len() {
+        let n = match receiver.recv_from(&mut buf) {
+            Ok((n, _)) => n,
+            // A signal may interrupt the wait on a loaded machine: wait again.
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => panic!("no Live Link packet: {e}"),
+        };
         sizes.push(n);
         packets.push(decode(&buf[..n]));
     }
@@ -280,4 +291,15 @@ fn eye_rotations_have_the_signs_and_scale_of_the_capture() {
     let v = &packets[2].values;
     assert!(v[LEFT_EYE_YAW] < -0.4, "the left eye alone looks out");
     assert_eq!(v[RIGHT_EYE_YAW], 0.0);
+}
+
+#[test]
+fn subject_names_fit_unreals_receive_buffer() {
+    // MAX_BLEND_SHAPE_PACKET_SIZE leaves room for names of up to 256 characters.
+    let addr = "127.0.0.1:9".parse().unwrap();
+    assert!(LiveLinkSender::new(addr, &"s".repeat(256)).is_ok());
+    for bad in [String::new(), "s".repeat(257)] {
+        let err = LiveLinkSender::new(addr, &bad).err().expect("refused");
+        assert!(err.to_string().contains("subject name"), "{err}");
+    }
 }
