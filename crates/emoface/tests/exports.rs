@@ -1074,6 +1074,20 @@ fn malformed_takes_get_errors_that_name_the_problem() {
             vec!["line 2", "column 1", "timecode"],
         ),
         (
+            with_line(
+                1,
+                &lines[1].replacen("11:54:29:58.900", "24:00:00:00.000", 1),
+            ),
+            vec!["line 2", "column 1", "timecode"],
+        ),
+        (
+            with_line(
+                1,
+                &lines[1].replacen("11:54:29:58.900", "11:54:29:61.000", 1),
+            ),
+            vec!["frame 61 is past the common rates"],
+        ),
+        (
             with_line(1, &lines[1].replacen(",61,", ",x,", 1)),
             vec!["line 2", "column 2", "BlendshapeCount"],
         ),

@@ -69,11 +69,11 @@ pub fn csv_string(anim: &Animation) -> String {
     let fps = anim.fps().max(1);
     for (t, frame) in anim.frames().iter().enumerate() {
         let (seconds, frames) = (t / fps as usize, t % fps as usize);
-        // Writing to a String cannot fail.
+        // Writing to a String cannot fail. A time of day: past 24 hours it starts again at 00.
         let _ = write!(
             out,
             "{:02}:{:02}:{:02}:{:06.3},{VALUE_COUNT}",
-            seconds / 3600,
+            seconds / 3600 % 24,
             seconds / 60 % 60,
             seconds % 60,
             frames as f64
@@ -174,7 +174,8 @@ impl Timecode {
             return None;
         };
         let frames: f64 = frames.parse().ok()?;
-        (minutes < 60 && seconds < 60 && frames.is_finite() && frames >= 0.0).then_some(Timecode {
+        let in_range = hours < 24 && minutes < 60 && seconds < 60;
+        (in_range && frames.is_finite() && frames >= 0.0).then_some(Timecode {
             hours,
             minutes,
             seconds,
@@ -327,13 +328,7 @@ impl LiveLinkFaceTake {
         let nominal = match frame_rate {
             Some(0) => return Err(invalid("a timecode frame rate must be at least 1".into())),
             Some(rate) => rate,
-            None => infer_rate(&timecodes).ok_or_else(|| {
-                invalid(
-                    "cannot tell the timecode's frame rate: the take does not cross a whole \
-                     second; give the rate (read_with_frame_rate)"
-                        .into(),
-                )
-            })?,
+            None => infer_rate(&timecodes).map_err(invalid)?,
         };
         let drop_frame = timecodes[0].1.drop_frame;
         if drop_frame && nominal != 30 && nominal != 60 {
@@ -428,16 +423,26 @@ impl LiveLinkFaceTake {
 
 /// The smallest common rate above every frame number, in a take that crosses a second: the frame
 /// numbers before that crossing reach the rate's last frame.
-fn infer_rate(timecodes: &[(usize, Timecode)]) -> Option<u32> {
+fn infer_rate(timecodes: &[(usize, Timecode)]) -> Result<u32, String> {
     let crosses = timecodes.windows(2).any(|w| {
         let (a, b) = (w[0].1, w[1].1);
         (a.hours, a.minutes, a.seconds) != (b.hours, b.minutes, b.seconds)
     });
     if !crosses {
-        return None;
+        return Err(
+            "cannot tell the timecode's frame rate: the take does not cross a whole \
+                    second; give the rate (read_with_frame_rate)"
+                .into(),
+        );
     }
     let highest = timecodes.iter().map(|(_, t)| t.frames).fold(0.0, f64::max);
     COMMON_RATES
         .into_iter()
         .find(|&rate| f64::from(rate) > highest)
+        .ok_or_else(|| {
+            format!(
+                "cannot tell the timecode's frame rate: frame {highest} is past the common rates \
+                 (up to 60); give the rate (read_with_frame_rate)"
+            )
+        })
 }
