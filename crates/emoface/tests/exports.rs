@@ -860,6 +860,68 @@ LeftEyePitch,LeftEyeRoll,RightEyeYaw,RightEyePitch,RightEyeRoll";
 /// `facial_data[:, :61]`. `drop` raises a KeyError unless both columns are named exactly so.
 const NEUROSYNC_COLUMNS_TO_DROP: [&str; 2] = ["Timecode", "BlendshapeCount"];
 
+/// A line of a take as Unreal keys it: its time in seconds and its property values.
+type TimedValues = (f64, Vec<f64>);
+
+/// What Unreal's Live Link Face take importer makes of a CSV (the LiveLinkFaceImporter plugin,
+/// `LiveLinkFaceImporterFactory.cpp`): `LoadCSV` wants two lines or more, three header fields or more,
+/// and the first two named `Timecode` and `BlendShapeCount` (an `FString` `!=`, which ignores case);
+/// `InferFrameRate` takes 60 fps if any frame number of a timecode is above 30, else 30;
+/// `ParseTimecode` splits on `:` into 4 tokens; each line must have as many values as the header; a
+/// line's time is `h * 3600 + m * 60 + s + frames / rate`, and every column but the first two is a
+/// property of the subject. Returns the rate, the property names and each line's (time, values).
+fn unreal_take_import(text: &str) -> (f64, Vec<String>, Vec<TimedValues>) {
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines.len() >= 2, "The input CSV file contained no data.");
+    let keys: Vec<&str> = lines[0].split(',').collect();
+    assert!(
+        keys.len() >= 3,
+        "The input CSV file didn't include more than 2 columns."
+    );
+    assert!(
+        keys[0].eq_ignore_ascii_case("Timecode"),
+        "the first column should be Timecode"
+    );
+    assert!(
+        keys[1].eq_ignore_ascii_case("BlendShapeCount"),
+        "the second column should be BlendShapeCount"
+    );
+    let rows: Vec<Vec<&str>> = lines[1..].iter().map(|l| l.split(',').collect()).collect();
+    let parse_timecode = |tc: &str| -> (f64, f64) {
+        let t: Vec<&str> = tc.split(':').collect();
+        assert_eq!(t.len(), 4, "malformed timecode {tc}");
+        let whole: f64 = t[..3]
+            .iter()
+            .zip([3600.0, 60.0, 1.0])
+            .map(|(v, unit)| v.parse::<f64>().unwrap() * unit)
+            .sum();
+        (whole, t[3].parse().unwrap())
+    };
+    let rate = if rows.iter().any(|r| parse_timecode(r[0]).1 > 30.0) {
+        60.0
+    } else {
+        30.0
+    };
+    let names = keys[2..].iter().map(|k| k.to_string()).collect();
+    let frames = rows
+        .iter()
+        .enumerate()
+        .map(|(line, r)| {
+            assert_eq!(
+                r.len(),
+                keys.len(),
+                "Line {line} did not contain the correct number of columns"
+            );
+            let (whole, frames) = parse_timecode(r[0]);
+            (
+                whole + frames / rate,
+                r[2..].iter().map(|v| v.parse().unwrap()).collect(),
+            )
+        })
+        .collect();
+    (rate, names, frames)
+}
+
 /// A timecode `HH:MM:SS:FF.fff`, as the app writes it (`11:54:29:19.804` in `MySlate_1_iPhone.csv`),
 /// as (whole seconds, frames).
 fn timecode(field: &str) -> (u32, f64) {
@@ -923,6 +985,21 @@ fn arkit_csv_is_a_take_that_public_take_readers_load() {
     }
     assert_eq!(rows[61][0], "00:00:01:00.000");
     assert_eq!(rows[130][0], "00:00:02:09.000");
+
+    // Unreal's importer: 60 fps, frame t at t / 60 s from the first, each property by its name.
+    let (rate, names, frames) = unreal_take_import(&text);
+    assert_eq!(rate, 60.0);
+    assert_eq!(names.len(), 61);
+    for (t, (time, values)) in frames.iter().enumerate() {
+        assert!(
+            close(time - frames[0].0, t as f64 / 60.0, 1e-9),
+            "frame {t}"
+        );
+        for (name, v) in names.iter().zip(values) {
+            let want = f64::from(arkit_value(&anim.frames()[t], name));
+            assert!(close(*v, want, 1e-9), "frame {t} {name}");
+        }
+    }
 }
 
 /// A take in the app's own format (the header, the timecode with sub-frames and the ten decimals of

@@ -51,7 +51,9 @@ const fn take_order() -> [usize; VALUE_COUNT] {
     order
 }
 
-/// The names of the take's first two columns, as the app spells them.
+/// The names of the take's first two columns, as the app spells them in its takes. NeuroSync's loader
+/// drops the columns by exactly these names; Unreal's take importer (`LiveLinkFaceImporterFactory`)
+/// checks for `Timecode` and `BlendShapeCount` with `FString` comparisons, which ignore case.
 const TIMECODE: &str = "Timecode";
 const COUNT: &str = "BlendshapeCount";
 
