@@ -71,10 +71,11 @@ fn acoustic_stream_keeps_to_its_lookahead() {
     let engine = AcousticEngine::default();
     let mut stream = engine.stream(EmotionTrack::from(Emotion::Neutral)).unwrap();
     let lookahead = (stream.lookahead_s() * 16_000.0).ceil() as usize;
-    assert_eq!(
-        lookahead,
-        2 * 800 / 3 + 1 + 256,
-        "two frames plus half a 512-sample window"
+    // The articulation model reads 6 frames (100 ms, 1600 samples) ahead; the analysis window of the
+    // last of them reaches half its 512 samples further.
+    assert!(
+        lookahead.abs_diff(1600 + 256) <= 1,
+        "six frames plus half a 512-sample window: {lookahead}"
     );
     let mut total = 0;
     for chunk in speech.samples().chunks(160) {
@@ -195,9 +196,9 @@ fn live_stream_changes_emotion_smoothly_from_the_next_frame() {
         .map(|w| (w[1] - w[0]).abs())
         .fold(0.0, f32::max);
     assert!(step < 0.06, "no jump: {step}");
-    // Latency: 2 frames of lead, half a window, 7 frames of smoothing.
+    // Latency: the model's 6 frames, half a window, 7 frames of smoothing.
     let latency = live.latency_s();
-    assert!((latency - (9.0 / 60.0 + 0.016)).abs() < 1e-9, "{latency}");
+    assert!((latency - (13.0 / 60.0 + 0.016)).abs() < 1e-9, "{latency}");
 }
 
 /// The committed sentence at 48 kHz, as stored (not resampled).

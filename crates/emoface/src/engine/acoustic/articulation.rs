@@ -1,48 +1,102 @@
-//! From acoustic features to articulation: how open, rounded, spread and closed the mouth is, frame by
-//! frame. Every tracker here is causal (it sees only the present and past frames), so the same code runs
+//! From acoustic features to articulation: causal trackers turn each frame's features into
+//! speaker-normalised [`Cues`]; the learned [`model`](super::model) reads jaw opening and lip rounding
+//! from a window of them, and [`Articulation::new`] adds closure, spreading, frication and accent.
+//!
+//! Every tracker here is causal (it sees only the present and past frames), so the same code runs
 //! offline and on a live stream and gives the same numbers.
 
-use super::features::FrameFeatures;
+use super::features::{FrameFeatures, SPECTRAL_BANDS};
+use super::model::Shape;
+
+/// What one frame tells, relative to the speaker and the room. The first three are the learned
+/// model's inputs; the rest drive the parts of the mouth the model does not.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Cues {
+    /// Speech-band (300-4000 Hz) level against the speaker's level, dB, floored at -50.
+    pub speech_rel: f32,
+    /// The mel-spaced spectral bands against the speaker's level, dB, floored at -60.
+    pub spectral_rel: [f32; SPECTRAL_BANDS],
+    /// Speech is present, 0 to 1: the speech level within about 30 dB of the speaker's.
+    pub activity: f32,
+    /// Lip spreading (i, e): F2 high against the speaker's mean F2, in voiced frames.
+    pub spread: f32,
+    /// Frication (s, sh, f): energy above 2.5 kHz dominates.
+    pub fricative: f32,
+    /// Of the frication, how much is post-alveolar (sh) rather than alveolar (s).
+    pub postalveolar: f32,
+    /// Nasal murmur (m, n): strong below 400 Hz, little in the formant band, voiced.
+    pub nasal: f32,
+    /// Pitch and loudness accent (stressed syllables).
+    pub accent: f32,
+    /// A rounded vowel (o, u): F2 low against the speaker's mean without the high F1 of an open /a/.
+    pub rounded: f32,
+}
 
 /// The mouth's state in one frame, each part from 0 to 1.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Articulation {
-    /// Jaw and lip opening: sonorant energy relative to the speaker's level, syllable peaks emphasised,
-    /// scaled by F1 (open vowels have a high F1), reduced in fricatives and nasals.
+    /// Jaw and lip opening.
     pub open: f32,
-    /// Lip rounding and protrusion (u, o, w): F2 low against the speaker's mean F2.
+    /// Lip rounding and protrusion (u, o, w).
     pub round: f32,
-    /// Lip spreading (i, e): F2 high against the speaker's mean F2.
+    /// Lip spreading (i, e).
     pub spread: f32,
-    /// Lips together: closures between syllables (p, b, m), nasal murmur, and rest in silence.
+    /// Lips together: closures inside speech (p, b, m), nasal murmur, lightly at rest.
     pub close: f32,
-    /// Frication (s, sh, f): the teeth come together, the jaw stays nearly shut.
+    /// Frication: the teeth come together, the jaw stays nearly shut.
     pub fricative: f32,
-    /// Of the frication, how much is post-alveolar (sh: lips funnel forward) rather than alveolar (s).
+    /// Of the frication, how much is post-alveolar (sh: lips funnel forward).
     pub postalveolar: f32,
     /// Speech is present in this frame.
     pub active: f32,
-    /// Pitch and loudness accent (stressed syllables), which lifts the brows.
+    /// Pitch and loudness accent, which lifts the brows.
     pub accent: f32,
 }
 
-/// Articulation at rest: mouth closed, lips lightly together.
-pub const REST: Articulation = Articulation {
-    open: 0.0,
-    round: 0.0,
-    spread: 0.0,
-    close: REST_CLOSE,
-    fricative: 0.0,
-    postalveolar: 0.0,
-    active: 0.0,
-    accent: 0.0,
-};
+/// Lips lightly together at rest: an artist's neutral mouth has them just touching.
+const REST_CLOSE: f32 = 0.15;
 
-/// Lips lightly together in silence.
-const REST_CLOSE: f32 = 0.3;
+/// How much frication closes the jaw the model opened: a loud /s/ is as loud as a vowel, but the teeth
+/// come together for it. Half, because more lowered jaw r on the real performances (0.836 -> 0.832).
+const FRICATIVE_SHUT: f32 = 0.5;
+/// How much a spread vowel (high F2: i, e) takes from the model's rounding. Half: fully, English
+/// rounding r rose 0.232 -> 0.286 but Mandarin's fell 0.461 -> 0.433, its /y/ being rounded and spread.
+const SPREAD_UNROUNDS: f32 = 0.5;
+/// Weight of the formant cue of a rounded vowel added to the model's rounding, so that a sustained /u/
+/// purses the lips; the model alone purses them little (its rounding is mostly speech activity, as the
+/// performances' rounding is), and more of the cue lowered rounding r on them (0.459 -> 0.448 at 0.5).
+const ROUNDED_VOWEL: f32 = 0.3;
+
+impl Articulation {
+    /// The articulation of a frame from the model's shape, the frame's cues, and `around`: how surely
+    /// speech both precedes and follows the frame within 100 ms (a gap there is a stop's closure).
+    pub fn new(shape: Shape, cues: &Cues, around: f32) -> Self {
+        let active = cues.activity;
+        let open = shape.open * (1.0 - FRICATIVE_SHUT * cues.fricative);
+        // Lips meet in a silent gap inside speech (a stop's closure: the jaw of fluent speech hardly
+        // rises for a /p/, the lips do the closing), where the jaw nearly shuts while speaking, and on
+        // a nasal murmur, unless air is being forced through them; at rest they only touch.
+        let gap = around * (1.0 - active);
+        let shut = 1.0 - smoothstep(open / 0.25);
+        let closure = (gap.max(shut * active) + 0.6 * cues.nasal) * (1.0 - 0.85 * cues.fricative);
+        let close = (REST_CLOSE * (1.0 - active.max(around)) + closure).clamp(0.0, 1.0);
+        Articulation {
+            open,
+            round: (shape.round * (1.0 - SPREAD_UNROUNDS * cues.spread)
+                + ROUNDED_VOWEL * cues.rounded)
+                .clamp(0.0, 1.0),
+            spread: cues.spread * (1.0 - shape.round),
+            close,
+            fricative: cues.fricative,
+            postalveolar: cues.postalveolar * cues.fricative,
+            active,
+            accent: cues.accent,
+        }
+    }
+}
 
 /// Hermite smoothstep of `x` clamped to 0..1.
-fn smoothstep(x: f32) -> f32 {
+pub(super) fn smoothstep(x: f32) -> f32 {
     let x = x.clamp(0.0, 1.0);
     x * x * (3.0 - 2.0 * x)
 }
@@ -56,17 +110,16 @@ fn db_to_power(db: f32) -> f32 {
 pub struct Tracker {
     /// Noise floor in dB: follows minima at once, rises slowly (3 dB/s).
     floor_db: f32,
-    /// Speech level (sonorant band, dB): fast attack, slow release; None until speech is heard.
+    /// Speaker's speech-band level in dB: fast attack, slow release (about 4 s), from frames clearly
+    /// above the noise floor only, so that a long noisy pause does not pull it down to the noise.
     level_db: Option<f32>,
-    /// Slow average of the relative sonorant level, for syllable contrast.
-    sonorant_slow: f32,
+    /// Slow average of the relative speech level, for syllable contrast.
+    speech_slow: f32,
     /// Average F1 and F2 of voiced speech in Hz.
     f1_ref: f32,
     f2_ref: f32,
     /// Average pitch of voiced speech, semitones re 100 Hz.
     f0_ref: f32,
-    /// Recent speech activity (decays over ~150 ms), so that pauses inside speech read as closures.
-    context: f32,
 }
 
 impl Default for Tracker {
@@ -74,69 +127,48 @@ impl Default for Tracker {
         Self {
             floor_db: -70.0,
             level_db: None,
-            sonorant_slow: -12.0,
+            speech_slow: -12.0,
             f1_ref: 500.0,
             f2_ref: 1500.0,
             f0_ref: 6.0,
-            context: 0.0,
         }
     }
 }
 
-/// Speech must stand this far above the noise floor.
-const ACTIVE_ABOVE_FLOOR_DB: f32 = 9.0;
-/// Absolute floor below which nothing is speech (dBFS).
-const ACTIVE_MIN_DB: f32 = -62.0;
-/// ... and no more than this far below the speaker's level.
-const ACTIVE_BELOW_LEVEL_DB: f32 = 40.0;
-/// Relative sonorant level (dB below the speaker's level) at which the jaw is shut; it is fully open at
-/// the speaker's level.
-const OPEN_SHUT_DB: f32 = -30.0;
-/// The speaker's level assumed before the first voiced frame (dBFS, sonorant band).
+/// The speaker's level assumed before the first frame of speech (dBFS, speech band).
 const DEFAULT_LEVEL_DB: f32 = -20.0;
+/// Nothing below this is speech (dBFS).
+const LEVEL_MIN_DB: f32 = -60.0;
+/// A frame updates the speaker's level when it stands this far above the noise floor.
+const LEVEL_ABOVE_FLOOR_DB: f32 = 12.0;
+/// Relative speech level at which activity is one half, and its width (dB for a factor e).
+const ACTIVE_REL_DB: f32 = -30.0;
+const ACTIVE_WIDTH_DB: f32 = 1.5;
+/// Floors of the relative levels: quieter than this is silence, however quiet.
+const SPEECH_REL_FLOOR_DB: f32 = -50.0;
+const SPECTRAL_REL_FLOOR_DB: f32 = -60.0;
 
 impl Tracker {
-    /// The articulation of one frame; updates the running statistics.
-    pub fn update(&mut self, f: &FrameFeatures) -> Articulation {
-        // Noise floor: instant fall, slow rise.
-        self.floor_db = if f.level_db < self.floor_db {
-            f.level_db
+    /// The cues of one frame; updates the running statistics.
+    pub fn update(&mut self, f: &FrameFeatures) -> Cues {
+        self.floor_db = if f.speech_db < self.floor_db {
+            f.speech_db
         } else {
             self.floor_db + 0.05
         };
-        let level = self.level_db.unwrap_or(DEFAULT_LEVEL_DB);
-        let threshold = (self.floor_db + ACTIVE_ABOVE_FLOOR_DB)
-            .max(ACTIVE_MIN_DB)
-            .max(level - ACTIVE_BELOW_LEVEL_DB);
-        let active = smoothstep((f.level_db - threshold) / 8.0);
-        self.context += (active - self.context) * if active > self.context { 0.5 } else { 0.1 };
-        if active < 0.05 {
-            return Articulation {
-                close: REST_CLOSE + (1.0 - REST_CLOSE) * self.context,
-                active,
-                ..REST
-            };
-        }
-
-        // Speaker level: voiced sonorant frames only (a hiss says nothing of how loud the vowels are);
-        // follows loud frames quickly, decays slowly.
-        let voiced = smoothstep((f.voicing - 0.45) / 0.3) * active;
-        if voiced > 0.5 {
+        if f.speech_db > LEVEL_MIN_DB.max(self.floor_db + LEVEL_ABOVE_FLOOR_DB) {
             self.level_db = Some(match self.level_db {
-                None => f.sonorant_db,
-                Some(l) if f.sonorant_db > l => l + 0.3 * (f.sonorant_db - l),
-                Some(l) => l + 0.004 * (f.sonorant_db - l),
+                None => f.speech_db,
+                Some(l) if f.speech_db > l => l + 0.3 * (f.speech_db - l),
+                Some(l) => l + 0.004 * (f.speech_db - l),
             });
         }
         let level = self.level_db.unwrap_or(DEFAULT_LEVEL_DB);
-
-        let sonorant = f.sonorant_db - level;
-        self.sonorant_slow += 0.12 * (sonorant - self.sonorant_slow);
-        let syllable = sonorant - self.sonorant_slow;
-        // Syllable nuclei stand out from the transitions around them; the curve keeps loud vowels apart
-        // instead of saturating them all.
-        let x = ((sonorant - OPEN_SHUT_DB) / -OPEN_SHUT_DB + 0.02 * syllable).clamp(0.0, 1.0);
-        let mut open = 0.65 * x * x.sqrt();
+        let speech_rel = (f.speech_db - level).max(SPEECH_REL_FLOOR_DB);
+        let spectral_rel = f
+            .spectral_db
+            .map(|b| (b - level).max(SPECTRAL_REL_FLOOR_DB));
+        let activity = 1.0 / (1.0 + (-(speech_rel - ACTIVE_REL_DB) / ACTIVE_WIDTH_DB).exp());
 
         let (low, son, mid, high) = (
             db_to_power(f.low_db),
@@ -145,81 +177,65 @@ impl Tracker {
             db_to_power(f.high_db),
         );
         let fricative =
-            smoothstep(((mid + high) / (low + son + mid + high + 1e-12) - 0.45) / 0.35) * active;
+            smoothstep(((mid + high) / (low + son + mid + high + 1e-12) - 0.45) / 0.35) * activity;
         let postalveolar = smoothstep((0.55 - high / (mid + high + 1e-12)) / 0.3);
-        // Nasal murmur: strong below 400 Hz, little in the formant band, and voiced.
-        let nasal = smoothstep((10.0 * (low / (son + 1e-12)).log10() - 14.0) / 10.0) * f.voicing;
+        let nasal =
+            smoothstep((10.0 * (low / (son + 1e-12)).log10() - 14.0) / 10.0) * f.voicing * activity;
 
-        let mut round = 0.0;
-        let mut spread = 0.0;
+        let voiced = smoothstep((f.voicing - 0.45) / 0.3) * activity;
+        let (mut spread, mut rounded) = (0.0, 0.0);
         if voiced > 0.0 && f.f1_hz > 0.0 && f.f2_hz > 0.0 {
             // The references adapt over seconds, to the speaker rather than to the current vowel.
             self.f1_ref += 0.005 * voiced * (f.f1_hz - self.f1_ref);
             self.f2_ref += 0.005 * voiced * (f.f2_hz - self.f2_ref);
-            let f1 = f.f1_hz / self.f1_ref;
-            let f2 = f.f2_hz / self.f2_ref;
-            open *= (1.0 + 0.9 * (f1 - 1.0)).clamp(0.6, 1.3);
-            // Rounded vowels (o, u) have a low F2 without the high F1 of an open back /a/.
-            round = smoothstep((0.8 - f2) / 0.2) * smoothstep((1.3 - f1) / 0.3) * voiced;
+            let (f1, f2) = (f.f1_hz / self.f1_ref, f.f2_hz / self.f2_ref);
             spread = smoothstep((f2 - 1.1) / 0.35) * voiced;
+            rounded = smoothstep((0.8 - f2) / 0.2) * smoothstep((1.3 - f1) / 0.3) * voiced;
         }
-        open = (open * (1.0 - 0.85 * fricative) * (1.0 - 0.5 * nasal)).clamp(0.0, 1.0);
 
-        let mut accent = smoothstep((syllable - 2.0) / 8.0) * 0.5;
+        self.speech_slow += 0.12 * (speech_rel - self.speech_slow);
+        let syllable = speech_rel - self.speech_slow;
+        let mut accent = smoothstep((syllable - 2.0) / 8.0) * 0.5 * activity;
         if voiced > 0.0 && f.f0_hz > 0.0 {
             let st = 12.0 * (f.f0_hz / 100.0).log2();
             self.f0_ref += 0.01 * voiced * (st - self.f0_ref);
             accent += smoothstep((st - self.f0_ref - 1.5) / 5.0) * voiced * 0.7;
         }
 
-        // Lips meet where the mouth nearly shuts inside speech, unless air is being forced through them.
-        let shut = 1.0 - smoothstep(open / 0.3);
-        let close = ((shut * (0.4 + 0.6 * self.context) + 0.6 * nasal) * (1.0 - 0.85 * fricative))
-            .clamp(0.0, 1.0);
-
-        Articulation {
-            open,
-            round,
+        Cues {
+            speech_rel,
+            spectral_rel,
+            activity,
             spread,
-            close,
             fricative,
-            postalveolar: postalveolar * fricative,
-            active,
+            postalveolar,
+            nasal,
             accent: accent.clamp(0.0, 1.0),
+            rounded,
         }
     }
 }
 
-/// Articulator inertia: each part moves toward its target at a rate per frame, faster when it grows
-/// (muscles open the mouth quickly) than when it shrinks.
-///
-/// Jaw opening also gets its syllable-rate movement boosted against a short running average: the
-/// paper's Savitzky-Golay smoothing (15 frames) that follows would otherwise flatten fast unstressed
-/// syllables into their neighbours.
+/// Inertia of the parts the model does not smooth itself: each moves toward its target at a rate per
+/// frame, faster when it grows than when it shrinks. Jaw opening and rounding come smooth from the
+/// model, which sees a window of frames.
 #[derive(Clone, Debug, Default)]
 pub struct Dynamics {
     state: Option<Articulation>,
-    open_average: f32,
 }
-
-/// Boost of jaw movement against its running average.
-const SYLLABLE_BOOST: f32 = 0.8;
-/// Rate of that running average per frame (about 80 ms).
-const SYLLABLE_AVERAGE_RATE: f32 = 0.2;
 
 impl Dynamics {
     /// The next smoothed articulation.
     pub fn step(&mut self, target: Articulation) -> Articulation {
         let Some(prev) = self.state else {
             self.state = Some(target);
-            self.open_average = target.open;
             return target;
         };
         let follow =
             |y: f32, x: f32, up: f32, down: f32| y + (x - y) * if x > y { up } else { down };
         let next = Articulation {
-            open: follow(prev.open, target.open, 0.8, 0.6),
-            round: follow(prev.round, target.round, 0.35, 0.3),
+            open: target.open,
+            round: target.round,
             spread: follow(prev.spread, target.spread, 0.35, 0.3),
             close: follow(prev.close, target.close, 0.7, 0.6),
             fricative: follow(prev.fricative, target.fricative, 0.5, 0.4),
@@ -228,10 +244,6 @@ impl Dynamics {
             accent: follow(prev.accent, target.accent, 0.3, 0.1),
         };
         self.state = Some(next);
-        self.open_average += SYLLABLE_AVERAGE_RATE * (next.open - self.open_average);
-        let boosted = (next.open + SYLLABLE_BOOST * (next.open - self.open_average)).max(0.0);
-        // A soft ceiling: loud onsets approach a fully open jaw without flat plateaus.
-        let open = boosted / (1.0 + boosted.powi(4)).powf(0.25);
-        Articulation { open, ..next }
+        next
     }
 }

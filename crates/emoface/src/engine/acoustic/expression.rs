@@ -9,7 +9,7 @@ use crate::animation::Frame;
 use crate::emotion::{EMOTION_COUNT, Emotion, EmotionWeights};
 use crate::rig::{CONTROL_COUNT, Rig};
 
-use super::articulation::Articulation;
+use super::articulation::{Articulation, smoothstep};
 
 /// A control named without its side: `both("mouth_cornerPull")` is the left and the right
 /// `CTRL_?_mouth_cornerPull-translateY`.
@@ -251,9 +251,35 @@ const SPEECH: [SpeechSpec; 11] = [
     },
 ];
 
+/// Controls that hold the lips in place (press, tighten, lips together, sticky lips, chin raise, purse,
+/// funnel, bite, roll): an expression's share of them gives way while the mouth articulates, so that an
+/// angry or sad face still opens on its vowels and presses its lips only between them.
+const LIP_HOLDS: [&str; 10] = [
+    "mouth_press",
+    "mouth_tighten",
+    "mouth_lipsTogether",
+    "mouth_sticky",
+    "mouth_lipSticky",
+    "jaw_ChinRaise",
+    "mouth_purse",
+    "mouth_funnel",
+    "mouth_lipBite",
+    "mouth_lipsRoll",
+];
+
+/// Jaw opening (articulation units) at which an expression's lip holds are fully released.
+const LIP_RELEASE_OPEN: f32 = 0.3;
+
+/// One emotion's expression, split into the part that holds the lips and the rest.
+struct Expression {
+    articulation_gain: f32,
+    face: Frame,
+    lips: Frame,
+}
+
 /// The expression tables resolved to columns once.
 pub struct FaceMap {
-    expressions: Vec<(f32, Frame)>,
+    expressions: Vec<Expression>,
     speech: Vec<(Part, Vec<Term>)>,
 }
 
@@ -275,13 +301,24 @@ impl FaceMap {
                     id,
                     "expressions are listed in emotion id order"
                 );
-                let mut frame = [0.0; CONTROL_COUNT];
+                let mut face = [0.0; CONTROL_COUNT];
+                let mut lips = [0.0; CONTROL_COUNT];
                 for (columns, w) in terms(rig, spec.shape) {
                     for c in columns {
-                        frame[c] += w;
+                        let name = rig.controls()[c].name;
+                        let part = if LIP_HOLDS.iter().any(|h| name.contains(h)) {
+                            &mut lips
+                        } else {
+                            &mut face
+                        };
+                        part[c] += w;
                     }
                 }
-                (spec.articulation_gain, frame)
+                Expression {
+                    articulation_gain: spec.articulation_gain,
+                    face,
+                    lips,
+                }
             })
             .collect();
         let speech = SPEECH
@@ -304,13 +341,14 @@ impl FaceMap {
     ) -> Frame {
         let mut out = [0.0; CONTROL_COUNT];
         let mut gain = 0.0;
-        for (w, (g, expression)) in weights.iter().zip(&self.expressions) {
+        let hold = 1.0 - smoothstep(articulation.open / LIP_RELEASE_OPEN);
+        for (w, expression) in weights.iter().zip(&self.expressions) {
             if *w == 0.0 {
                 continue;
             }
-            gain += w * g;
-            for (o, e) in out.iter_mut().zip(expression) {
-                *o += w * e;
+            gain += w * expression.articulation_gain;
+            for ((o, f), l) in out.iter_mut().zip(&expression.face).zip(&expression.lips) {
+                *o += w * (f + hold * l);
             }
         }
         let gain = gain * mouth_gain;

@@ -1,27 +1,32 @@
 //! The weights-free engine: mouth motion from the audio itself, a whole-face expression per emotion.
 //!
 //! # How it works
-//! 1. [`features`]: every 60 fps frame, a 32 ms Hann window of the 16 kHz signal gives band energies
-//!    (60-400 Hz, 400-2500 Hz, 2500-4500 Hz, 4500-8000 Hz), voicing and F0 from the autocorrelation,
-//!    and F1/F2 from the peaks of a 16th-order LPC envelope.
+//! 1. [`features`]: every 60 fps frame, a 32 ms Hann window of the 16 kHz signal gives the speech-band
+//!    level, six mel-spaced band energies, band energies for frication and nasality, voicing and F0
+//!    from the autocorrelation, and F1/F2 from the peaks of a 16th-order LPC envelope.
 //! 2. [`articulation`]: causal trackers of the noise floor, the speaker's level and mean formants turn
-//!    those into jaw opening (sonorant energy against the speaker's level, syllable nuclei emphasised
-//!    against a 150 ms average, scaled by F1), rounding (low F2), spreading (high F2), closure (pauses
-//!    inside speech, nasal murmur, rest in silence), frication (s vs sh from the high bands) and accent
-//!    (pitch and loudness peaks). Articulation is read `lead_frames` ahead, since the lips move before
-//!    the sound they shape is heard, then given inertia.
-//! 3. [`expression`]: articulation maps to about 40 mouth controls; each emotion adds an expression over
-//!    the whole face and scales articulation (angry speech is wider, sad speech smaller), blended by the
-//!    emotion track's per-frame weights. Every value is clamped to the face board's range.
+//!    those into speaker-normalised cues: levels relative to the speaker, speech activity, frication,
+//!    nasality, spreading, accent.
+//! 3. [`model`]: a linear readout, fitted on real performances (an artist's animation of Mandarin
+//!    speech, video-tracked English speakers), reads jaw opening and lip rounding from the cues of
+//!    the frames around each frame (100 ms either side, and whether speech comes or ends within
+//!    250 ms). Closure, spreading and frication are added from the frame's cues.
+//! 4. [`expression`]: articulation maps to about 40 mouth controls; each emotion adds an expression over
+//!    the whole face that leaves the lips free to articulate, and scales articulation (angry speech is
+//!    wider, sad speech smaller), blended by the emotion track's per-frame weights. Every value is
+//!    clamped to the face board's range.
 //!
 //! # Limits
 //! It reads acoustics, not phonemes: it cannot tell /m/ from /n/ or /f/ from /th/, places the tongue only
-//! roughly, and has no coarticulation model beyond inertia. Formant tracking assumes one voice without
-//! heavy music or noise under it. Eye blinks and gaze come from the post-processing stage.
+//! roughly, and tells rounded vowels from others only weakly. Formant tracking assumes one voice
+//! without heavy music or noise under it. Eye blinks and gaze come from the post-processing stage.
 
 pub mod articulation;
 pub mod expression;
 pub mod features;
+pub mod model;
+
+use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
@@ -30,15 +35,17 @@ use crate::audio::{SAMPLE_RATE, Speech, frame_count};
 use crate::emotion::EmotionTrack;
 
 use super::{Engine, EngineError, EngineStream, Progress};
-use articulation::{Dynamics, Tracker};
+use articulation::{Articulation, Cues, Dynamics, Tracker};
 use expression::FaceMap;
 use features::{Analyser, WINDOW, frame_centre};
+use model::ArticulationModel;
 
 /// User settings of the weights-free engine.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AcousticSettings {
-    /// How many frames ahead of the sound the mouth moves (2 frames = 33 ms).
+    /// How many frames earlier than the learned timing the mouth moves (0: as real mouths move
+    /// against their sound; each frame is 17 ms).
     pub lead_frames: usize,
     /// Scale of all speech motion (1 = as designed).
     pub mouth_gain: f32,
@@ -47,7 +54,7 @@ pub struct AcousticSettings {
 impl Default for AcousticSettings {
     fn default() -> Self {
         Self {
-            lead_frames: 2,
+            lead_frames: 0,
             mouth_gain: 1.0,
         }
     }
@@ -87,6 +94,28 @@ impl AcousticEngine {
     }
 }
 
+/// The cues of every frame of a clip, as the engine's stream computes them: what the articulation
+/// model is fitted on (`examples/articulation_inputs.rs`).
+pub fn clip_cues(speech: &Speech) -> Vec<Cues> {
+    let mut analyser = Analyser::new();
+    let mut tracker = Tracker::default();
+    (0..speech.frame_count())
+        .map(|k| tracker.update(&analyser.analyse(speech.samples(), frame_centre(k))))
+        .collect()
+}
+
+/// Frames either side of a frame in which speech must be heard for a silent frame to be a stop's
+/// closure rather than a pause: 100 ms, the longest closure of a plosive.
+pub const CLOSURE_FRAMES: i64 = 6;
+
+/// How surely speech is heard both within [`CLOSURE_FRAMES`] before frame `t` and within as many after.
+fn speech_around<'a>(t: i64, cue: &impl Fn(i64) -> &'a Cues) -> f32 {
+    let loudest = |range: std::ops::RangeInclusive<i64>| {
+        range.map(|j| cue(j).activity).fold(0.0f32, f32::max)
+    };
+    loudest(t - CLOSURE_FRAMES..=t - 1).min(loudest(t + 1..=t + CLOSURE_FRAMES))
+}
+
 /// Progress is reported every this many samples (one second).
 const PROGRESS_STEP: usize = SAMPLE_RATE as usize;
 
@@ -122,17 +151,21 @@ impl Engine for AcousticEngine {
 
 /// The weights-free engine on a live stream: 16 kHz samples in, frames out as soon as they are final.
 ///
-/// Frame `t` is final once the analysis window of frame `t + lead_frames` has been heard: the look-ahead
-/// is `lead_frames` frames plus half a window (16 ms), and at most one frame more while a frame's
-/// samples arrive. The output equals [`AcousticEngine::animate`] on the whole clip, bit for bit, however
-/// the audio is cut into chunks.
+/// Frame `t` is final once the analysis window of frame `t + lead_frames + L` has been heard, where
+/// `L` is the model's look-ahead: the look-ahead is `lead_frames + L` frames plus half a window
+/// (16 ms), and at most one frame more while a frame's samples arrive. The output equals
+/// [`AcousticEngine::animate`] on the whole clip, bit for bit, however the audio is cut into chunks.
 pub struct AcousticStream<'a> {
     engine: &'a AcousticEngine,
     emotion: EmotionTrack,
+    model: &'static ArticulationModel,
     analyser: Analyser,
     tracker: Tracker,
     dynamics: Dynamics,
-    latest: articulation::Articulation,
+    /// Cues of frames `cues_from..analysed`.
+    cues: VecDeque<Cues>,
+    cues_from: usize,
+    inputs: Vec<f32>,
     /// Samples from absolute index `offset` on.
     buffer: Vec<f32>,
     offset: usize,
@@ -146,10 +179,13 @@ impl<'a> AcousticStream<'a> {
         Self {
             engine,
             emotion,
+            model: ArticulationModel::builtin(),
             analyser: Analyser::new(),
             tracker: Tracker::default(),
             dynamics: Dynamics::default(),
-            latest: articulation::REST,
+            cues: VecDeque::new(),
+            cues_from: 0,
+            inputs: Vec::new(),
             buffer: Vec::new(),
             offset: 0,
             received: 0,
@@ -161,9 +197,10 @@ impl<'a> AcousticStream<'a> {
     /// Analyse frame `k`, in order; windows reaching past the received samples see zeros there.
     fn analyse_next(&mut self) {
         let centre = frame_centre(self.analysed) - self.offset as i64;
-        self.latest = self
+        let cues = self
             .tracker
             .update(&self.analyser.analyse(&self.buffer, centre));
+        self.cues.push_back(cues);
         self.analysed += 1;
         // Later windows start after this one's: drop what no window needs any more.
         let keep_from = (frame_centre(self.analysed) - WINDOW as i64 / 2).max(0) as usize;
@@ -174,11 +211,36 @@ impl<'a> AcousticStream<'a> {
         }
     }
 
-    fn emit(&mut self) -> Frame {
+    /// Frames the output reaches ahead of the frame it emits.
+    fn reach(&self) -> usize {
+        let ahead = self.model.layout().lookahead().max(CLOSURE_FRAMES as usize);
+        self.engine.settings.lead_frames + ahead
+    }
+
+    /// Emit the next frame; its cues and those around it are analysed, and frames past `last` (the
+    /// clip's last frame at its end) stand in for the frames after it.
+    fn emit(&mut self, last: usize) -> Frame {
         let t = self.emitted;
-        let articulation = self.dynamics.step(self.latest);
+        let k = (t + self.engine.settings.lead_frames).min(last);
+        let (cues, from) = (&self.cues, self.cues_from);
+        let cue = |j: i64| &cues[j.clamp(0, last as i64) as usize - from];
+        self.model.layout().inputs(k as i64, cue, &mut self.inputs);
+        let shape = self.model.shape(&self.inputs);
+        let around = speech_around(k as i64, &cue);
+        let articulation = self
+            .dynamics
+            .step(Articulation::new(shape, cue(k as i64), around));
         let weights = self.emotion.weights_at(t as f64 / f64::from(FPS));
         self.emitted += 1;
+        // The next frame reads from its own frame minus the layout's history on: drop what is older.
+        let history = self.model.layout().history().max(CLOSURE_FRAMES as usize);
+        let keep_from = (self.emitted + self.engine.settings.lead_frames)
+            .min(last)
+            .saturating_sub(history);
+        while self.cues_from < keep_from {
+            self.cues.pop_front();
+            self.cues_from += 1;
+        }
         self.engine
             .face
             .frame(&articulation, &weights, self.engine.settings.mouth_gain)
@@ -189,36 +251,38 @@ impl EngineStream for AcousticStream<'_> {
     fn push(&mut self, samples: &[f32]) -> Result<Vec<Frame>, EngineError> {
         self.buffer.extend_from_slice(samples);
         self.received += samples.len();
-        let lead = self.engine.settings.lead_frames;
+        let reach = self.reach();
         // Frames that exist for certain, and frames whose analysis window has been heard whole.
         let existing = frame_count(self.received);
         let received = self.received as i64;
         let heard = |k: usize| frame_centre(k) + WINDOW as i64 / 2 <= received;
         let mut out = Vec::new();
         loop {
-            let k = self.emitted + lead;
+            let k = self.emitted + reach;
             if k >= existing || !heard(k) {
                 break;
             }
             while self.analysed <= k {
                 self.analyse_next();
             }
-            out.push(self.emit());
+            // Everything frame `emitted` reads lies at or before `k`: nothing is clamped at the end.
+            out.push(self.emit(k));
         }
         Ok(out)
     }
 
     fn finish(&mut self) -> Result<Vec<Frame>, EngineError> {
         let frames = frame_count(self.received);
-        let lead = self.engine.settings.lead_frames;
+        if frames == 0 {
+            return Ok(Vec::new());
+        }
+        while self.analysed < frames {
+            self.analyse_next();
+        }
         let mut out = Vec::new();
         while self.emitted < frames {
-            // Near the end, frame t + lead does not exist: the clip's last frame drives the rest.
-            let k = (self.emitted + lead).min(frames - 1);
-            while self.analysed <= k {
-                self.analyse_next();
-            }
-            out.push(self.emit());
+            // Near the end, the frames the model reads ahead do not exist: the last one stands in.
+            out.push(self.emit(frames - 1));
         }
         Ok(out)
     }
@@ -236,7 +300,6 @@ impl EngineStream for AcousticStream<'_> {
     }
 
     fn lookahead_s(&self) -> f64 {
-        self.engine.settings.lead_frames as f64 / f64::from(FPS)
-            + (WINDOW / 2) as f64 / f64::from(SAMPLE_RATE)
+        self.reach() as f64 / f64::from(FPS) + (WINDOW / 2) as f64 / f64::from(SAMPLE_RATE)
     }
 }
