@@ -203,6 +203,21 @@ fn stereo_is_mixed_down_to_the_average_of_the_channels() {
 }
 
 #[test]
+fn load_mono_gives_the_mono_mix_at_the_file_rate_before_resampling() {
+    let wav = read_wav("audio/tone_s16_44k.wav");
+    let (mono, rate) = audio::load_mono(&fixture("audio/tone_s16_44k.wav")).unwrap();
+    assert_eq!(rate, 44_100);
+    assert!(mono == s16_samples(&wav), "44.1 kHz samples as in the file");
+    let pcm = s16_samples(&read_wav("audio/tone_stereo_s16_16k.wav"));
+    let average: Vec<f32> = pcm.chunks_exact(2).map(|f| (f[0] + f[1]) / 2.0).collect();
+    let (mono, rate) = audio::load_mono(&fixture("audio/tone_stereo_s16_16k.wav")).unwrap();
+    assert_eq!((rate, mono), (16_000, average));
+    let err = audio::load_mono(&fixture("audio/nan.wav")).unwrap_err();
+    assert!(matches!(err, AudioError::NonFinite { .. }), "{err}");
+    assert!(err.to_string().contains("nan.wav"), "{err}");
+}
+
+#[test]
 fn sixteen_khz_input_passes_through_bit_exact() {
     for file in ["audio/tone_s16_16k.wav", "speech/speech_16k.wav"] {
         let expected = s16_samples(&read_wav(file));

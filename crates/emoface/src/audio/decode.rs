@@ -30,6 +30,14 @@ const MAX_PACKET_FRAMES: u64 = 65_535;
 ///
 /// The format is probed from the content; the extension is only a hint.
 pub fn load(path: &Path) -> Result<Speech, AudioError> {
+    let (mono, rate) = load_mono(path)?;
+    to_speech(&mono, rate).map_err(|e| e.in_file(path))
+}
+
+/// Decode the audio file at `path` to its mono mix (the channels averaged) at the file's own sample
+/// rate, before any resampling: for measures defined on the recording as it is. The samples are
+/// finite; there may be none.
+pub fn load_mono(path: &Path) -> Result<(Vec<f32>, u32), AudioError> {
     let io_error = |source| AudioError::Io {
         path: path.to_path_buf(),
         source,
@@ -44,7 +52,7 @@ pub fn load(path: &Path) -> Result<Speech, AudioError> {
         return Err(AudioError::Empty { file: None }.in_file(path));
     }
     let hint = path.extension().and_then(|ext| ext.to_str());
-    decode_source(Box::new(file), hint).map_err(|e| e.in_file(path))
+    decode_native(Box::new(file), hint).map_err(|e| e.in_file(path))
 }
 
 /// Decode an audio file held in memory into [`Speech`].
@@ -54,13 +62,20 @@ pub fn decode(bytes: Vec<u8>, extension_hint: Option<&str>) -> Result<Speech, Au
     if bytes.is_empty() {
         return Err(AudioError::Empty { file: None });
     }
-    decode_source(Box::new(Cursor::new(bytes)), extension_hint)
+    let (mono, rate) = decode_native(Box::new(Cursor::new(bytes)), extension_hint)?;
+    to_speech(&mono, rate)
 }
 
-fn decode_source(
+/// Finite mono samples at their own rate, resampled to 16 kHz.
+fn to_speech(mono: &[f32], rate: u32) -> Result<Speech, AudioError> {
+    Speech::from_samples_16k(resample_to_16k(mono, rate)?)
+}
+
+/// The mono mix at the stream's own rate, checked finite.
+fn decode_native(
     source: Box<dyn MediaSource>,
     extension_hint: Option<&str>,
-) -> Result<Speech, AudioError> {
+) -> Result<(Vec<f32>, u32), AudioError> {
     // The decoder's state is dropped whole if it panics, so nothing half-updated is observed.
     quiet_decoder_panics();
     DECODING.with(|d| d.set(true));
@@ -74,7 +89,7 @@ fn decode_source(
     })?;
     // Checked before resampling: the sinc filter would smear one NaN over hundreds of samples.
     check_finite(&mono, rate)?;
-    Speech::from_samples_16k(resample_to_16k(&mono, rate)?)
+    Ok((mono, rate))
 }
 
 /// All of the default audio track, averaged over channels, and its sample rate.

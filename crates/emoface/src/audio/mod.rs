@@ -32,7 +32,7 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
-pub use decode::{decode, load};
+pub use decode::{decode, load, load_mono};
 pub use resample::{LIVE_BLOCK_OUT, StreamResampler, resample_to_16k};
 
 use crate::animation::FPS;
