@@ -394,7 +394,7 @@ impl Dataset {
 }
 
 /// A CSV error without the position csv puts in its message (the line is said once, up front).
-fn csv_problem(e: &csv::Error) -> String {
+pub(crate) fn csv_problem(e: &csv::Error) -> String {
     match e.kind() {
         csv::ErrorKind::UnequalLengths {
             expected_len, len, ..
@@ -445,7 +445,7 @@ fn manifest_clip(
     })
 }
 
-fn file_stem(path: &Path) -> String {
+pub(crate) fn file_stem(path: &Path) -> String {
     path.file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default()

@@ -5,6 +5,9 @@
 //!   every clip up front and summarises the data per emotion (the paper's table 1).
 //! - [`eval`]: mean absolute error of any [`emoface::engine::Engine`] over the full face, the mouth
 //!   area and the eye area, per emotion and overall, before post-processing (the paper's metric).
+//! - [`lipsync`]: lip sync on real speech against performances whose curves are not the rig's (a
+//!   performance manifest or a Live Link Face take): jaw r, rounding r, best lag and the loudness
+//!   envelope's baseline, per clip and per set, as the dev set's `score.py` defines them.
 //!
 //! - [`init`]: fresh parameters for a network config, seeded and initialised as PyTorch and
 //!   transformers initialise them, optionally with wav2vec 2.0 from a Hugging Face checkpoint.
@@ -18,6 +21,7 @@
 pub mod dataset;
 pub mod eval;
 pub mod init;
+pub mod lipsync;
 pub mod metrics;
 pub mod optim;
 pub mod train;
@@ -29,6 +33,7 @@ use thiserror::Error;
 pub use dataset::{CheckReport, Clip, Dataset, EmotionSummary, LoadedClip, Problem, SourceKind};
 pub use eval::{ClipScore, EvalReport, Mae, Scores, evaluate};
 pub use init::Params;
+pub use lipsync::{ClipFigures, LipSyncReport, Performance, PerformanceClip, SetFigures};
 pub use train::{Event, Outcome, Resume, StepTimes, TrainClip, TrainOptions, Trainer};
 
 /// Folder of the speech clips in the reference layout.
@@ -63,6 +68,34 @@ pub enum Error {
         line: usize,
         problem: String,
     },
+    /// A curve file of performance data (or a take's columns) that cannot be used.
+    #[error("{}: line {line}: {problem}", path.display())]
+    Curves {
+        path: PathBuf,
+        line: usize,
+        problem: String,
+    },
+    /// A Live Link Face take that cannot be read (the message names the file, line and column).
+    #[error(transparent)]
+    Take(emoface::formats::FormatError),
+    /// A take without its audio beside it.
+    #[error(
+        "{}: no audio beside the take (looked for {stem} with the extensions {}); give the take's \
+         audio file",
+        take.display(),
+        lipsync::TAKE_AUDIO_EXTENSIONS.join(", ")
+    )]
+    TakeAudio { take: PathBuf, stem: String },
+    /// Audio whose loudness envelope cannot be computed.
+    #[error("{}: {source}", audio.display())]
+    Envelope {
+        audio: PathBuf,
+        #[source]
+        source: lipsync::EnvelopeError,
+    },
+    /// Post-processing settings that cannot be used.
+    #[error(transparent)]
+    Post(#[from] emoface::post::PostError),
     /// A speech clip without its control file.
     #[error("{}: no control file {}", audio.display(), expected.display())]
     MissingControls { audio: PathBuf, expected: PathBuf },
@@ -162,7 +195,9 @@ impl Error {
     pub fn line(&self) -> Option<usize> {
         match self {
             Error::Manifest { line, .. } => Some(*line),
-            Error::Controls(emoface::formats::FormatError::Parse { line, .. }) => Some(*line),
+            Error::Curves { line, .. } => Some(*line),
+            Error::Controls(emoface::formats::FormatError::Parse { line, .. })
+            | Error::Take(emoface::formats::FormatError::Parse { line, .. }) => Some(*line),
             _ => None,
         }
     }
@@ -174,6 +209,11 @@ impl Error {
             Error::NotADataset { .. } => "not_a_dataset",
             Error::NoClips { .. } => "no_clips",
             Error::Manifest { .. } => "manifest",
+            Error::Curves { .. } => "curves",
+            Error::Take(_) => "take",
+            Error::TakeAudio { .. } => "take_audio",
+            Error::Envelope { .. } => "envelope",
+            Error::Post(_) => "post",
             Error::MissingControls { .. } => "missing_controls",
             Error::MissingAudio { .. } => "missing_audio",
             Error::UnknownEmotion { .. } => "unknown_emotion",
