@@ -98,14 +98,20 @@ enum Command {
     /// Check a dataset of speech clips with their controls: `emoface dataset check DATA`.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
-    /// Mean absolute error of models on a dataset (full face, mouth, eye; per emotion):
-    /// `emoface eval --model emoface.pth --data DATA`.
+    /// Measure models on data: `emoface eval --model emoface.pth --data DATA`.
     ///
+    /// On a dataset of the 174 controls: the mean absolute error (full face, mouth, eye; per emotion).
     /// Each model runs on every clip's audio with the clip's emotion; its raw output (before
-    /// smoothing, blinks and gaze) is compared with the clip's controls. --model takes a checkpoint
-    /// or `acoustic` for the weights-free engine (the default) and may be repeated to compare models
-    /// side by side. The error of a region is pooled over every labelled frame of every clip and every
-    /// column of the region.
+    /// smoothing, blinks and gaze) is compared with the clip's controls, the error of a region pooled
+    /// over every labelled frame of every clip and every column of the region.
+    ///
+    /// On performance data (real curves of another rig: a performance manifest, or a Live Link Face
+    /// take with its audio): lip sync, per clip and per set. Each model animates the audio as
+    /// `animate --emotion neutral --no-blink --no-gaze` does; reported are jaw r, rounding r, the
+    /// lag that maximises jaw r and the r there, next to the jaw r of the speech's loudness envelope.
+    ///
+    /// --model takes a checkpoint or `acoustic` for the weights-free engine (the default) and may be
+    /// repeated to compare models side by side.
     Eval(eval::EvalArgs),
     /// Train the EmoFace network on a dataset: `emoface train --data DATA --out RUN/`.
     ///

@@ -429,6 +429,11 @@ impl PerformanceClip {
         self.times.len()
     }
 
+    /// The time of the last curve frame, in seconds.
+    pub fn duration_s(&self) -> f64 {
+        self.times.iter().copied().fold(0.0, f64::max)
+    }
+
     /// The prediction of `engine` for this clip's `speech` (decoded from [`Self::audio`]): what
     /// `emoface animate AUDIO --emotion neutral --no-blink --no-gaze` writes.
     pub fn predict(&self, engine: &dyn Engine, speech: &Speech) -> Result<Animation> {
