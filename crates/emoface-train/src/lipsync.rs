@@ -59,7 +59,7 @@ pub const ENVELOPE_ORDER: usize = 4;
 /// A standard deviation at or below this makes a Pearson r 0.
 pub const MIN_STD: f64 = 1e-9;
 
-/// The jaw column and rounding columns of a Live Link Face take (ARKit names).
+/// The jaw column of a Live Link Face take (ARKit names).
 pub const TAKE_JAW: &str = "JawOpen";
 /// The rounding columns of a Live Link Face take.
 pub const TAKE_ROUNDING: [&str; 2] = ["MouthPucker", "MouthFunnel"];
