@@ -66,9 +66,9 @@ mv "$AUDIO/tone_f32_master.wav" "$TMP/master.wav"
     "${BITEXACT[@]}" -map 0:v -map 1:a -c:v libtheora -c:a libvorbis -q:a 3 "$AUDIO/tone_with_video_44k.ogg"
 
 # ---- inputs that must be refused (or, for truncated data, decoded as far as it goes) ---------------
-# An Ogg stream in a codec symphonia does not decode (Opus), and an Ogg file with video only.
+# Ogg Opus (ffmpeg's sine: amplitude 1/8), and an Ogg file with video only.
 "${FF[@]}" -f lavfi -i "sine=frequency=440:duration=0.5:sample_rate=48000" "${BITEXACT[@]}" \
-    -c:a libopus -b:a 24k "$AUDIO/unsupported_opus.ogg"
+    -c:a libopus -b:a 24k "$AUDIO/tone_48k.opus"
 "${FF[@]}" -f lavfi -i "color=black:size=16x16:duration=0.2:rate=10" "${BITEXACT[@]}" \
     -c:v libtheora "$AUDIO/video_only.ogg"
 

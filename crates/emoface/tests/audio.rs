@@ -550,10 +550,6 @@ fn bad_files_give_the_expected_errors() {
     assert_message(&e, Some("too_short.wav"));
     assert!(e.to_string().contains("267 samples"), "{e}");
 
-    let e = load_err("audio/unsupported_opus.ogg");
-    assert!(matches!(e, AudioError::UnsupportedFormat { .. }), "{e:?}");
-    assert!(e.to_string().contains("Opus"), "{e}");
-
     // symphonia's Ogg reader stops in its header scan when no stream is an audio codec it knows.
     let e = load_err("audio/video_only.ogg");
     assert!(matches!(e, AudioError::CorruptHeader { .. }), "{e:?}");

@@ -2,23 +2,26 @@
 
 use std::any::Any;
 use std::cell::Cell;
+use std::collections::HashMap;
 use std::fs::File;
 use std::io::{Cursor, ErrorKind};
 use std::panic::{self, AssertUnwindSafe};
 use std::path::Path;
-use std::sync::Once;
+use std::sync::{LazyLock, Once};
 
 use symphonia::core::codecs::audio::well_known::{
     CODEC_ID_AAC, CODEC_ID_AC3, CODEC_ID_ALAC, CODEC_ID_MP1, CODEC_ID_MP2, CODEC_ID_OPUS,
     CODEC_ID_SPEEX, CODEC_ID_WAVPACK, CODEC_ID_WMA,
 };
 use symphonia::core::codecs::audio::{AudioCodecId, AudioDecoderOptions};
+use symphonia::core::codecs::registry::CodecRegistry;
 use symphonia::core::errors::Error as SymphoniaError;
 use symphonia::core::formats::probe::Hint;
 use symphonia::core::formats::{FormatOptions, TrackType};
 use symphonia::core::io::{MediaSource, MediaSourceStream};
 use symphonia::core::meta::MetadataOptions;
 
+use super::mp4_edits::{self, Edit};
 use super::resample::RATES;
 use super::{AudioError, Speech, check_finite, resample_to_16k};
 
@@ -58,13 +61,16 @@ pub fn decode(bytes: Vec<u8>, extension_hint: Option<&str>) -> Result<Speech, Au
 }
 
 fn decode_source(
-    source: Box<dyn MediaSource>,
+    mut source: Box<dyn MediaSource>,
     extension_hint: Option<&str>,
 ) -> Result<Speech, AudioError> {
+    let edits = mp4_edits::read(&mut *source);
     // The decoder's state is dropped whole if it panics, so nothing half-updated is observed.
     quiet_decoder_panics();
     DECODING.with(|d| d.set(true));
-    let caught = panic::catch_unwind(AssertUnwindSafe(|| decode_mono(source, extension_hint)));
+    let caught = panic::catch_unwind(AssertUnwindSafe(|| {
+        decode_mono(source, extension_hint, &edits)
+    }));
     DECODING.with(|d| d.set(false));
     let (mono, rate) = caught.unwrap_or_else(|payload| {
         Err(AudioError::Decode {
@@ -77,10 +83,12 @@ fn decode_source(
     Speech::from_samples_16k(resample_to_16k(&mono, rate)?)
 }
 
-/// All of the default audio track, averaged over channels, and its sample rate.
+/// All of the default audio track (the first, unless another is flagged default), averaged over
+/// channels, cut to its MP4 edit list if it has one, and its sample rate.
 fn decode_mono(
     source: Box<dyn MediaSource>,
     extension_hint: Option<&str>,
+    edits: &HashMap<u32, Edit>,
 ) -> Result<(Vec<f32>, u32), AudioError> {
     let mut hint = Hint::new();
     if let Some(ext) = extension_hint {
@@ -116,7 +124,7 @@ fn decode_mono(
     if let Some(rate) = params.sample_rate {
         check_rate(rate)?;
     }
-    let mut decoder = symphonia::default::get_codecs()
+    let mut decoder = codecs()
         .make_audio_decoder(params, &AudioDecoderOptions::default())
         .map_err(|e| AudioError::UnsupportedFormat {
             file: None,
@@ -178,11 +186,25 @@ fn decode_mono(
     {
         return Err(decode_error(&e));
     }
+    if let (Some(edit), Some(rate)) = (edits.get(&track_id), rate) {
+        edit.apply(&mut mono, rate);
+    }
     match rate {
         Some(rate) => Ok((mono, rate)),
         None if mono.is_empty() => Ok((mono, super::SAMPLE_RATE)),
         None => Err(corrupt("the stream has no sample rate")),
     }
+}
+
+/// symphonia's decoders, and Opus, which symphonia 0.6 demuxes but does not decode.
+fn codecs() -> &'static CodecRegistry {
+    static CODECS: LazyLock<CodecRegistry> = LazyLock::new(|| {
+        let mut registry = CodecRegistry::new();
+        symphonia::default::register_enabled_codecs(&mut registry);
+        registry.register_audio_decoder::<super::opus::OpusDecoder>();
+        registry
+    });
+    &CODECS
 }
 
 /// A sample rate from a header, refused as corrupt when no real recording could have it.
@@ -217,6 +239,16 @@ fn mix_into(mono: &mut Vec<f32>, interleaved: &[f32], channels: usize) {
 /// A failed probe: nothing recognised the bytes, or a recognised container's header is broken.
 fn probe_error(e: SymphoniaError) -> AudioError {
     match e {
+        // The container was recognised, but the part that indexes its tracks is not in the file:
+        // an MP4 whose moov box comes last, or a Matroska file, cut short.
+        SymphoniaError::Unsupported(
+            what @ ("isomp4: missing moov atom" | "mkv: missing segment element"),
+        ) => AudioError::CorruptHeader {
+            file: None,
+            detail: format!(
+                "{what}: the index of the tracks is not in the file (cut short, or a recording that was never finished)"
+            ),
+        },
         SymphoniaError::Unsupported(what) => AudioError::UnsupportedFormat {
             file: None,
             detail: what.to_string(),

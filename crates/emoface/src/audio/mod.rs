@@ -5,14 +5,23 @@
 //! (the acoustic engine, loudness-driven effects) see the real signal level.
 //!
 //! Decoding goes through symphonia and accepts WAV (8/16/24/32-bit integer, 32-bit float, MS/IMA
-//! ADPCM), FLAC, MP3 and Ogg Vorbis. The format is probed from the content; a file extension is only
-//! a hint. All channels are averaged into one.
+//! ADPCM), AIFF/AIFC, CAF, FLAC, MP1/MP2/MP3, Ogg (Vorbis, Opus), MP4/M4A/MOV (AAC, ALAC, and the
+//! codecs above) and Matroska/WebM. Opus, which symphonia 0.6 demuxes but does not decode, goes
+//! through the pure-Rust `opus-decoder` crate (see `opus.rs`), and MP4 edit lists, which its MP4
+//! reader ignores, are applied here (see `mp4_edits.rs`), so that AAC's encoder priming is cut. The
+//! format is probed from the content; a file extension is only a hint. In a video file the default
+//! audio track (the first, unless another is flagged default) is decoded and the video ignored; a
+//! file with no audio track is an [`AudioError::NoAudioTrack`]. All channels are averaged into one.
 //!
 //! What happens with damaged input:
 //! - A file whose audio data stops before its header says it should (an interrupted download or
 //!   recording, or a WAV data-chunk size that is simply wrong) decodes to the samples that are there,
 //!   dropping a trailing partial sample. The audio that is present is intact, and refusing it would
 //!   help no one.
+//!   Cut short, the containers differ (symphonia 0.6's readers): WAV, MP1/MP2/MP3 and Ogg decode as
+//!   far as they go; AIFF, CAF, Matroska/WebM and an MP4 whose index (moov box) comes last are
+//!   refused as an [`AudioError::CorruptHeader`]; an MP4 with its index first stops with an
+//!   [`AudioError::Decode`].
 //! - A packet that fails to decode in the middle of a stream becomes silence of the packet's length,
 //!   so that what follows stays in time with the original; a stream in which no packet decodes is a
 //!   [`AudioError::Decode`].
@@ -26,6 +35,8 @@
 //!   an [`AudioError::Decode`].
 
 mod decode;
+mod mp4_edits;
+mod opus;
 mod resample;
 
 use std::path::{Path, PathBuf};
@@ -58,9 +69,9 @@ pub enum AudioError {
     /// Zero bytes of input.
     #[error("{}audio input is empty (0 bytes)", origin(.file))]
     Empty { file: Option<PathBuf> },
-    /// Not a container or codec that can be decoded (random bytes, Opus, video only, ...).
+    /// Not a container or codec that can be decoded (random bytes, AC-3, WMA, ...).
     #[error(
-        "{}unrecognised or unsupported audio format ({detail}); supported are WAV, FLAC, MP3 and Ogg Vorbis",
+        "{}unrecognised or unsupported audio format ({detail}); supported are WAV, AIFF, CAF, FLAC, MP1/MP2/MP3, Ogg (Vorbis, Opus), MP4/M4A/MOV (AAC, ALAC) and MKV/WebM",
         origin(.file)
     )]
     UnsupportedFormat {
