@@ -43,8 +43,9 @@ struct Cli {
 enum Command {
     /// Animate a speech clip: `emoface animate speech.wav --emotion happy -o out.txt`.
     ///
-    /// Reads WAV (8/16/24/32-bit integer or 32-bit float), FLAC, MP3 or Ogg Vorbis at any sample rate,
-    /// mixes to mono and resamples to 16 kHz. Writes T = floor(seconds * 60) frames. The output format
+    /// Reads WAV, AIFF, CAF, FLAC, MP1/MP2/MP3, Ogg Vorbis and Opus, M4A/MP4/MOV (AAC, ALAC) and
+    /// MKV/WebM at any sample rate (a video's audio track; the video is ignored), mixes to mono and
+    /// resamples to 16 kHz. Writes T = floor(seconds * 60) frames. The output format
     /// follows OUT's extension: .txt is the reference EmoFace text format (no header, 174 values a line),
     /// .csv has a header of control names and a time column, .json holds fps, control names and frames;
     /// `-o -` writes the reference format to standard output; the exports and previews of `emoface
@@ -120,7 +121,7 @@ enum Command {
 
 #[derive(Args)]
 struct AnimateArgs {
-    /// Speech clip (WAV, FLAC, MP3 or Ogg Vorbis).
+    /// Speech clip or video (WAV, AIFF, CAF, FLAC, MP1/MP2/MP3, Ogg, Opus, M4A, MP4, MOV, MKV, WebM).
     audio: PathBuf,
     /// Emotion for the whole clip: angry, disgust, fear, happy, neutral, sad, surprise, or an id 0-6,
     /// optionally with an intensity from 0 to 1: `happy:0.6`.

@@ -139,7 +139,8 @@ fn format_of(name: Option<&str>) -> Result<(Format, &'static str), ApiError> {
     }
 }
 
-/// `POST /v1/animate`: the body is an audio file (WAV, FLAC, MP3, Ogg Vorbis).
+/// `POST /v1/animate`: the body is an audio or video file in any format `emoface::audio::decode`
+/// reads (WAV, AIFF, CAF, FLAC, MP1/MP2/MP3, Ogg Vorbis/Opus, MP4/M4A/MOV, MKV/WebM).
 pub(crate) async fn animate(
     State(state): State<Arc<AppState>>,
     query: Result<Query<AnimateQuery>, axum::extract::rejection::QueryRejection>,
