@@ -320,6 +320,33 @@ fn a_device_this_build_cannot_use_is_one_clear_error() {
 }
 
 #[test]
+fn animates_a_video_take_an_aiff_bounce_and_ogg_opus_to_the_wav_frame_count() {
+    // The sentence is 278 frames as a WAV; these containers record the codec's delay and padding.
+    for name in [
+        "speech_48k_aac_video.mov",
+        "speech_48k.opus",
+        "speech_16k.aiff",
+    ] {
+        let frames = animate_to_vec(&fixture(&format!("formats/{name}")), &[]);
+        assert_eq!(frames.len(), 278, "{name}");
+        assert!(frames.iter().all(|f| f.len() == CONTROLS), "{name}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.txt");
+    let video = fixture("formats/video_only.mp4");
+    assert_fails(
+        &[
+            "animate",
+            video.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ],
+        &out,
+        "no audio track",
+    );
+}
+
+#[test]
 fn bad_audio_gives_one_clear_error_and_no_output_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.txt");
