@@ -2,7 +2,7 @@
 //! output and any program that feeds audio as it arrives.
 
 use crate::animation::{FPS, Frame};
-use crate::audio::{SAMPLE_RATE, StreamResampler};
+use crate::audio::{SAMPLE_RATE, StreamResampler, check_samples};
 use crate::emotion::{EmotionError, EmotionKey, EmotionLevel, EmotionTrack};
 use crate::engine::{Engine, EngineStream};
 use crate::error::Result;
@@ -12,6 +12,8 @@ use crate::post::{PostSettings, PostStream};
 /// (smoothed, with blinks and gaze) out.
 pub struct LiveStream<'a> {
     resampler: StreamResampler,
+    /// Samples pushed so far at the input rate, to place a bad sample in the stream.
+    received: usize,
     engine: Box<dyn EngineStream + 'a>,
     post: PostStream,
 }
@@ -21,6 +23,7 @@ impl<'a> LiveStream<'a> {
     pub fn new(engine: &'a dyn Engine, emotion: EmotionTrack, post: &PostSettings) -> Result<Self> {
         Ok(Self {
             resampler: StreamResampler::new(SAMPLE_RATE)?,
+            received: 0,
             engine: engine.stream(emotion)?,
             post: PostStream::new(post, FPS)?,
         })
@@ -44,8 +47,12 @@ impl<'a> LiveStream<'a> {
         self.resampler.rate()
     }
 
-    /// Add mono samples at the input rate; returns the frames that became final.
+    /// Add mono samples at the input rate; returns the frames that became final. A NaN, infinite
+    /// or out-of-range sample ([`crate::audio::MAX_SAMPLE`]) is an error, and nothing of the chunk
+    /// is taken.
     pub fn push(&mut self, samples: &[f32]) -> Result<Vec<Frame>> {
+        check_samples(samples, self.resampler.rate(), self.received)?;
+        self.received += samples.len();
         let samples = self.resampler.push(samples)?;
         let raw = self.engine.push(&samples)?;
         Ok(self.post.push(&raw))

@@ -1,4 +1,4 @@
-//! Demuxing and decoding through symphonia, down to mono samples at the stream's own rate.
+//! Demuxing and decoding through symphonia; the samples go to a [`MonoSink`].
 
 use std::any::Any;
 use std::cell::Cell;
@@ -19,17 +19,22 @@ use symphonia::core::formats::{FormatOptions, TrackType};
 use symphonia::core::io::{MediaSource, MediaSourceStream};
 use symphonia::core::meta::MetadataOptions;
 
-use super::resample::RATES;
-use super::{AudioError, Speech, check_finite, resample_to_16k};
+use super::sink::MonoSink;
+use super::{AudioError, DecodeLimits, Speech, Truncation};
 
 /// Longest packet of any codec here (FLAC's largest block); a damaged packet claiming more is not
 /// believed when its length is filled with silence.
 const MAX_PACKET_FRAMES: u64 = 65_535;
 
-/// Decode the audio file at `path` into [`Speech`].
+/// Decode the audio file at `path` into [`Speech`], up to [`super::DEFAULT_MAX_CLIP_S`].
 ///
 /// The format is probed from the content; the extension is only a hint.
 pub fn load(path: &Path) -> Result<Speech, AudioError> {
+    load_with(path, &DecodeLimits::default())
+}
+
+/// [`load`] within `limits`.
+pub fn load_with(path: &Path, limits: &DecodeLimits) -> Result<Speech, AudioError> {
     let io_error = |source| AudioError::Io {
         path: path.to_path_buf(),
         source,
@@ -44,44 +49,59 @@ pub fn load(path: &Path) -> Result<Speech, AudioError> {
         return Err(AudioError::Empty { file: None }.in_file(path));
     }
     let hint = path.extension().and_then(|ext| ext.to_str());
-    decode_source(Box::new(file), hint).map_err(|e| e.in_file(path))
+    decode_source(Box::new(file), hint, limits).map_err(|e| e.in_file(path))
 }
 
-/// Decode an audio file held in memory into [`Speech`].
+/// Decode an audio file held in memory into [`Speech`], up to [`super::DEFAULT_MAX_CLIP_S`].
 ///
 /// `extension_hint` (such as `"wav"` or `".mp3"`) only helps the probe; the content decides.
-pub fn decode(bytes: Vec<u8>, extension_hint: Option<&str>) -> Result<Speech, AudioError> {
-    if bytes.is_empty() {
+pub fn decode(
+    bytes: impl AsRef<[u8]> + Send + Sync + 'static,
+    extension_hint: Option<&str>,
+) -> Result<Speech, AudioError> {
+    decode_with(bytes, extension_hint, &DecodeLimits::default())
+}
+
+/// [`decode`] within `limits`.
+pub fn decode_with(
+    bytes: impl AsRef<[u8]> + Send + Sync + 'static,
+    extension_hint: Option<&str>,
+    limits: &DecodeLimits,
+) -> Result<Speech, AudioError> {
+    if bytes.as_ref().is_empty() {
         return Err(AudioError::Empty { file: None });
     }
-    decode_source(Box::new(Cursor::new(bytes)), extension_hint)
+    decode_source(Box::new(Cursor::new(bytes)), extension_hint, limits)
 }
 
 fn decode_source(
     source: Box<dyn MediaSource>,
     extension_hint: Option<&str>,
+    limits: &DecodeLimits,
 ) -> Result<Speech, AudioError> {
     // The decoder's state is dropped whole if it panics, so nothing half-updated is observed.
     quiet_decoder_panics();
     DECODING.with(|d| d.set(true));
-    let caught = panic::catch_unwind(AssertUnwindSafe(|| decode_mono(source, extension_hint)));
+    let caught = panic::catch_unwind(AssertUnwindSafe(|| {
+        decode_mono(source, extension_hint, limits)
+    }));
     DECODING.with(|d| d.set(false));
-    let (mono, rate) = caught.unwrap_or_else(|payload| {
+    let (samples, truncation) = caught.unwrap_or_else(|payload| {
         Err(AudioError::Decode {
             file: None,
             detail: format!("the decoder panicked: {}", panic_message(&*payload)),
         })
     })?;
-    // Checked before resampling: the sinc filter would smear one NaN over hundreds of samples.
-    check_finite(&mono, rate)?;
-    Speech::from_samples_16k(resample_to_16k(&mono, rate)?)
+    Ok(Speech::from_samples_16k(samples)?.with_truncation(truncation))
 }
 
-/// All of the default audio track, averaged over channels, and its sample rate.
+/// All of the default audio track, averaged over channels and resampled to 16 kHz, and whether
+/// the file held less than its header declared.
 fn decode_mono(
     source: Box<dyn MediaSource>,
     extension_hint: Option<&str>,
-) -> Result<(Vec<f32>, u32), AudioError> {
+    limits: &DecodeLimits,
+) -> Result<(Vec<f32>, Option<Truncation>), AudioError> {
     let mut hint = Hint::new();
     if let Some(ext) = extension_hint {
         hint.with_extension(&ext.trim_start_matches('.').to_ascii_lowercase());
@@ -101,20 +121,21 @@ fn decode_mono(
         .or_else(|| format.first_track(TrackType::Audio))
         .ok_or(AudioError::NoAudioTrack { file: None })?;
     let track_id = track.id;
+    let declared_frames = track.num_frames;
     let params = track
         .codec_params
         .as_ref()
         .and_then(|params| params.audio())
         .ok_or(AudioError::NoAudioTrack { file: None })?;
-    let corrupt = |detail: &str| AudioError::CorruptHeader {
-        file: None,
-        detail: detail.into(),
-    };
     if params.channels.as_ref().is_some_and(|c| c.count() == 0) {
-        return Err(corrupt("the header claims 0 channels"));
+        return Err(AudioError::CorruptHeader {
+            file: None,
+            detail: "the header claims 0 channels".into(),
+        });
     }
+    let mut sink = MonoSink::new(limits);
     if let Some(rate) = params.sample_rate {
-        check_rate(rate)?;
+        sink.set_rate(rate)?;
     }
     let mut decoder = symphonia::default::get_codecs()
         .make_audio_decoder(params, &AudioDecoderOptions::default())
@@ -123,8 +144,6 @@ fn decode_mono(
             detail: format!("{} audio, {e}", codec_name(params.codec)),
         })?;
 
-    let mut mono = Vec::new();
-    let mut rate = params.sample_rate;
     let mut interleaved: Vec<f32> = Vec::new();
     let mut decoded_packets = 0usize;
     let mut first_failure = None;
@@ -143,31 +162,14 @@ fn decode_mono(
         match decoder.decode(&packet) {
             Ok(buffer) => {
                 let spec = buffer.spec();
-                let channels = spec.channels().count();
-                if channels == 0 {
-                    return Err(corrupt("the stream has 0 channels"));
-                }
-                check_rate(spec.rate())?;
-                match rate {
-                    Some(r) if r != spec.rate() => {
-                        return Err(AudioError::Decode {
-                            file: None,
-                            detail: format!(
-                                "the sample rate changes mid-stream from {r} Hz to {} Hz",
-                                spec.rate()
-                            ),
-                        });
-                    }
-                    _ => rate = Some(spec.rate()),
-                }
+                sink.set_rate(spec.rate())?;
                 buffer.copy_to_vec_interleaved(&mut interleaved);
-                mix_into(&mut mono, &interleaved, channels);
+                sink.push(&interleaved, spec.channels().count())?;
                 decoded_packets += 1;
             }
             // One bad packet: keep the timeline by putting silence where it was.
             Err(e @ (SymphoniaError::DecodeError(_) | SymphoniaError::IoError(_))) => {
-                let gap = packet.dur.get().min(MAX_PACKET_FRAMES) as usize;
-                mono.resize(mono.len() + gap, 0.0);
+                sink.push_silence(packet.dur.get().min(MAX_PACKET_FRAMES))?;
                 first_failure.get_or_insert(e);
             }
             Err(e) => return Err(decode_error(&e)),
@@ -178,40 +180,21 @@ fn decode_mono(
     {
         return Err(decode_error(&e));
     }
-    match rate {
-        Some(rate) => Ok((mono, rate)),
-        None if mono.is_empty() => Ok((mono, super::SAMPLE_RATE)),
-        None => Err(corrupt("the stream has no sample rate")),
-    }
+    let truncation = match (declared_frames, sink.rate()) {
+        (Some(declared), Some(rate)) => truncation(declared, sink.frames(), rate),
+        _ => None,
+    };
+    Ok((sink.finish()?, truncation))
 }
 
-/// A sample rate from a header, refused as corrupt when no real recording could have it.
-fn check_rate(rate: u32) -> Result<(), AudioError> {
-    if RATES.contains(&rate) {
-        return Ok(());
-    }
-    Err(AudioError::CorruptHeader {
-        file: None,
-        detail: format!(
-            "the header claims a sample rate of {rate} Hz (supported: {} to {} Hz)",
-            RATES.start(),
-            RATES.end()
-        ),
+/// A shortfall of decoded frames against the declared count, when it is more than container
+/// rounding (encoder delay and padding, a partial last block): 1 % of the clip and 50 ms.
+fn truncation(declared: u64, decoded: u64, rate: u32) -> Option<Truncation> {
+    let tolerance = (declared / 100).max(u64::from(rate) / 20);
+    (decoded.saturating_add(tolerance) < declared).then(|| Truncation {
+        declared_s: declared as f64 / f64::from(rate),
+        decoded_s: decoded as f64 / f64::from(rate),
     })
-}
-
-/// Append the average of each frame of `interleaved` (`channels` samples per frame) to `mono`.
-fn mix_into(mono: &mut Vec<f32>, interleaved: &[f32], channels: usize) {
-    if channels == 1 {
-        mono.extend_from_slice(interleaved);
-        return;
-    }
-    let scale = 1.0 / channels as f32;
-    mono.extend(
-        interleaved
-            .chunks_exact(channels)
-            .map(|frame| frame.iter().sum::<f32>() * scale),
-    );
 }
 
 /// A failed probe: nothing recognised the bytes, or a recognised container's header is broken.

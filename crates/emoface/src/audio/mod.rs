@@ -21,18 +21,28 @@
 //!   stream symphonia knows (its Ogg reader runs out of file looking for one, which it cannot tell
 //!   from a truncated header). Random bytes are an [`AudioError::UnsupportedFormat`].
 //! - NaN or infinite samples are refused ([`AudioError::NonFinite`]): they would poison the
-//!   normalisation of the whole clip.
+//!   normalisation of the whole clip. So are samples beyond [`MAX_SAMPLE`] ([`AudioError::OutOfRange`]),
+//!   which no recording holds and whose squares overflow the engines' arithmetic.
+//! - A clip longer than [`DecodeLimits::max_s`] stops decoding as soon as that much has come out
+//!   ([`AudioError::TooLong`]), before any of the excess is resampled: a few kilobytes of FLAC of
+//!   constant blocks can claim hours of audio. Decoding keeps only the 16 kHz samples (each packet is
+//!   resampled as it is decoded), so memory follows the clip's length at 16 kHz whatever its rate.
+//! - A file that holds less audio than its header declares decodes, and says so
+//!   ([`Speech::truncation`]), so that a command can warn that the file was cut short.
 //! - A panic inside the decoder (symphonia can panic on some malformed input) is caught and becomes
 //!   an [`AudioError::Decode`].
 
 mod decode;
 mod resample;
+mod sink;
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use thiserror::Error;
 
-pub use decode::{decode, load};
+pub use decode::{decode, decode_with, load, load_with};
 pub use resample::{LIVE_BLOCK_OUT, StreamResampler, resample_to_16k};
 
 use crate::animation::FPS;
@@ -42,6 +52,69 @@ pub const SAMPLE_RATE: u32 = 16_000;
 
 /// The shortest clip that yields one 60 fps frame: 267 samples at 16 kHz (1/60 s rounded up).
 pub const MIN_SAMPLES: usize = (SAMPLE_RATE as usize).div_ceil(FPS as usize);
+
+/// The largest sample magnitude accepted: 2^24, so that even float files written with the scale of
+/// 24-bit integers are read. Full scale is 1; the engines' sums of squares stay finite in f32 up to
+/// this level (tested), and nothing a microphone records comes near it.
+pub const MAX_SAMPLE: f32 = 16_777_216.0;
+
+/// Longest clip [`load`] and [`decode`] accept: one hour. Its 16 kHz samples take 230 MB, and its
+/// animation 150 MB more; longer input is refused before it takes more.
+pub const DEFAULT_MAX_CLIP_S: f64 = 3600.0;
+
+/// Bounds of one decode.
+#[derive(Clone, Debug)]
+pub struct DecodeLimits {
+    /// Longest clip accepted, in seconds; decoding stops as soon as more has come out.
+    pub max_s: f64,
+    /// Decoding stops with [`AudioError::Cancelled`] once this is set (by whoever no longer wants
+    /// the result, such as a request that timed out).
+    pub cancel: Option<Arc<AtomicBool>>,
+}
+
+impl Default for DecodeLimits {
+    fn default() -> Self {
+        Self {
+            max_s: DEFAULT_MAX_CLIP_S,
+            cancel: None,
+        }
+    }
+}
+
+impl DecodeLimits {
+    /// At most `max_s` seconds, not cancellable.
+    pub fn max_s(max_s: f64) -> Self {
+        Self {
+            max_s,
+            cancel: None,
+        }
+    }
+
+    fn cancelled(&self) -> bool {
+        self.cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::Relaxed))
+    }
+}
+
+/// A file that holds less audio than its header declares.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Truncation {
+    /// Seconds the header declares.
+    pub declared_s: f64,
+    /// Seconds the file holds.
+    pub decoded_s: f64,
+}
+
+impl std::fmt::Display for Truncation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the header declares {:.2} s of audio but the file holds {:.2} s: it was probably cut short",
+            self.declared_s, self.decoded_s
+        )
+    }
+}
 
 /// Everything that can go wrong turning a file or buffer into [`Speech`].
 ///
@@ -93,6 +166,27 @@ pub enum AudioError {
         seconds: f64,
         value: f32,
     },
+    /// A sample beyond [`MAX_SAMPLE`]; `index` counts mono samples at the stream's own rate.
+    #[error(
+        "{}sample {index} (at {seconds:.3} s) is {value:e}; audio samples must lie within +-{:e} (full scale is 1)",
+        origin(.file),
+        MAX_SAMPLE
+    )]
+    OutOfRange {
+        file: Option<PathBuf>,
+        index: usize,
+        seconds: f64,
+        value: f32,
+    },
+    /// More audio than [`DecodeLimits::max_s`].
+    #[error(
+        "{}the clip is longer than the limit of {limit_s} s (decoding stopped there)",
+        origin(.file)
+    )]
+    TooLong { file: Option<PathBuf>, limit_s: f64 },
+    /// [`DecodeLimits::cancel`] was set.
+    #[error("{}decoding was cancelled", origin(.file))]
+    Cancelled { file: Option<PathBuf> },
     /// Less audio than one animation frame.
     #[error(
         "{}clip is {samples} samples ({:.1} ms) at 16 kHz, shorter than one 60 fps frame (minimum {MIN_SAMPLES} samples, 1/60 s)",
@@ -125,6 +219,9 @@ impl AudioError {
             | Self::NoAudioTrack { file }
             | Self::Decode { file, .. }
             | Self::NonFinite { file, .. }
+            | Self::OutOfRange { file, .. }
+            | Self::TooLong { file, .. }
+            | Self::Cancelled { file }
             | Self::TooShort { file, .. } => *file = Some(path.to_path_buf()),
             Self::Io { .. } | Self::Resample { .. } => {}
         }
@@ -138,20 +235,34 @@ impl AudioError {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Speech {
     samples: Vec<f32>,
+    truncation: Option<Truncation>,
 }
 
 impl Speech {
-    /// Wrap mono samples that are already at 16 kHz, checking that they are finite and that there
-    /// are at least [`MIN_SAMPLES`] of them.
+    /// Wrap mono samples that are already at 16 kHz, checking that they are finite, within
+    /// [`MAX_SAMPLE`], and that there are at least [`MIN_SAMPLES`] of them.
     pub fn from_samples_16k(samples: Vec<f32>) -> Result<Self, AudioError> {
-        check_finite(&samples, SAMPLE_RATE)?;
+        check_samples(&samples, SAMPLE_RATE, 0)?;
         if samples.len() < MIN_SAMPLES {
             return Err(AudioError::TooShort {
                 file: None,
                 samples: samples.len(),
             });
         }
-        Ok(Self { samples })
+        Ok(Self {
+            samples,
+            truncation: None,
+        })
+    }
+
+    /// Set when the file held less audio than its header declared.
+    pub fn truncation(&self) -> Option<Truncation> {
+        self.truncation
+    }
+
+    fn with_truncation(mut self, truncation: Option<Truncation>) -> Self {
+        self.truncation = truncation;
+        self
     }
 
     /// The mono 16 kHz samples, as decoded (not normalised).
@@ -205,15 +316,30 @@ pub fn normalise(samples: &[f32]) -> Vec<f32> {
         .collect()
 }
 
-/// The first NaN or infinite sample, as an error; `rate` turns its index into seconds.
-fn check_finite(samples: &[f32], rate: u32) -> Result<(), AudioError> {
-    match samples.iter().position(|x| !x.is_finite()) {
-        None => Ok(()),
-        Some(index) => Err(AudioError::NonFinite {
+/// The first NaN, infinite or out-of-range sample, as an error; `offset` is the index of
+/// `samples[0]` in its stream, and `rate` turns indices into seconds.
+pub(crate) fn check_samples(samples: &[f32], rate: u32, offset: usize) -> Result<(), AudioError> {
+    let Some(i) = samples
+        .iter()
+        .position(|x| !x.is_finite() || x.abs() > MAX_SAMPLE)
+    else {
+        return Ok(());
+    };
+    let (index, value) = (offset + i, samples[i]);
+    let seconds = index as f64 / f64::from(rate);
+    Err(if value.is_finite() {
+        AudioError::OutOfRange {
             file: None,
             index,
-            seconds: index as f64 / f64::from(rate),
-            value: samples[index],
-        }),
-    }
+            seconds,
+            value,
+        }
+    } else {
+        AudioError::NonFinite {
+            file: None,
+            index,
+            seconds,
+            value,
+        }
+    })
 }

@@ -34,10 +34,15 @@ pub fn resample_to_16k(samples: &[f32], rate: u32) -> Result<Vec<f32>, AudioErro
     if rate == SAMPLE_RATE {
         return Ok(samples.to_vec());
     }
-    let mut resampler = StreamResampler::with_block(rate, MIN_BLOCK_OUT)?;
+    let mut resampler = whole_clip(rate)?;
     let mut out = resampler.push(samples)?;
     out.extend(resampler.finish()?);
     Ok(out)
+}
+
+/// The stream [`resample_to_16k`] runs, for decoders that resample packet by packet.
+pub(super) fn whole_clip(rate: u32) -> Result<StreamResampler, AudioError> {
+    StreamResampler::with_block(rate, MIN_BLOCK_OUT)
 }
 
 /// Resampling to 16 kHz as the audio arrives: chunks of any size in, 16 kHz samples out once

@@ -1,0 +1,187 @@
+//! Where every decode loop puts its samples: mixed to mono, checked, counted against the clip limit
+//! and resampled to 16 kHz as they arrive.
+//!
+//! Whatever the container or codec, a decoder hands each packet's samples to [`MonoSink::push`] (or a
+//! gap to [`MonoSink::push_silence`]) before it keeps any of them. The running count stops a stream
+//! that decodes to more than [`DecodeLimits::max_s`] at the packet that crosses it, before that packet
+//! reaches the resampler; and as only 16 kHz samples are kept, memory follows the clip's length at
+//! 16 kHz, not its rate.
+
+use super::resample::{RATES, StreamResampler};
+use super::{AudioError, DecodeLimits, check_samples};
+
+/// Frames of silence resampled at a time.
+const SILENCE_BLOCK: u64 = 1 << 16;
+
+/// Mono 16 kHz samples out of a decoder.
+pub(super) struct MonoSink<'a> {
+    limits: &'a DecodeLimits,
+    /// Set by the first packet (or the header) that tells the rate.
+    stream: Option<(u32, StreamResampler)>,
+    /// Most frames the limit lets through at the stream's rate.
+    max_frames: u64,
+    /// Frames at the stream's rate taken so far, gaps included.
+    frames: u64,
+    /// Silence of gaps met before the rate was known.
+    leading_silence: u64,
+    mono: Vec<f32>,
+    out: Vec<f32>,
+}
+
+impl<'a> MonoSink<'a> {
+    pub(super) fn new(limits: &'a DecodeLimits) -> Self {
+        Self {
+            limits,
+            stream: None,
+            max_frames: 0,
+            frames: 0,
+            leading_silence: 0,
+            mono: Vec::new(),
+            out: Vec::new(),
+        }
+    }
+
+    /// Fix the stream's sample rate (a header's or a packet's); a later, different rate is an error.
+    pub(super) fn set_rate(&mut self, rate: u32) -> Result<(), AudioError> {
+        check_rate(rate)?;
+        match &self.stream {
+            Some((r, _)) if *r == rate => return Ok(()),
+            Some((r, _)) => {
+                return Err(AudioError::Decode {
+                    file: None,
+                    detail: format!("the sample rate changes mid-stream from {r} Hz to {rate} Hz"),
+                });
+            }
+            None => {}
+        }
+        self.stream = Some((rate, super::resample::whole_clip(rate)?));
+        // `as` saturates: a limit of hours at any rate fits in u64 with room to spare.
+        self.max_frames = (self.limits.max_s * f64::from(rate)).floor() as u64;
+        let gap = std::mem::take(&mut self.leading_silence);
+        self.push_silence(gap)
+    }
+
+    /// The rate, once known.
+    pub(super) fn rate(&self) -> Option<u32> {
+        self.stream.as_ref().map(|(r, _)| *r)
+    }
+
+    /// Frames taken so far at the stream's rate, gaps included.
+    pub(super) fn frames(&self) -> u64 {
+        self.frames + self.leading_silence
+    }
+
+    /// Count `n` more frames against the limit; also where a cancelled decode stops.
+    fn spend(&mut self, n: u64) -> Result<(), AudioError> {
+        if self.limits.cancelled() {
+            return Err(AudioError::Cancelled { file: None });
+        }
+        let after = self.frames.saturating_add(n);
+        if after > self.max_frames {
+            return Err(AudioError::TooLong {
+                file: None,
+                limit_s: self.limits.max_s,
+            });
+        }
+        self.frames = after;
+        Ok(())
+    }
+
+    /// Add a packet of `interleaved` samples, `channels` per frame, at the rate set before.
+    pub(super) fn push(&mut self, interleaved: &[f32], channels: usize) -> Result<(), AudioError> {
+        let Some(rate) = self.rate() else {
+            return Err(AudioError::CorruptHeader {
+                file: None,
+                detail: "the stream has no sample rate".into(),
+            });
+        };
+        if channels == 0 {
+            return Err(AudioError::CorruptHeader {
+                file: None,
+                detail: "the stream has 0 channels".into(),
+            });
+        }
+        let n = interleaved.len() / channels;
+        let first = self.frames as usize;
+        self.spend(n as u64)?;
+        let mut mono = std::mem::take(&mut self.mono);
+        mono.clear();
+        mix_into(&mut mono, interleaved, channels);
+        // Checked before resampling: the sinc filter would smear one NaN over hundreds of samples.
+        check_samples(&mono, rate, first)?;
+        self.resample(&mono)?;
+        self.mono = mono;
+        Ok(())
+    }
+
+    /// Add `n` frames of silence (a packet that failed to decode keeps its place in time).
+    pub(super) fn push_silence(&mut self, n: u64) -> Result<(), AudioError> {
+        if self.stream.is_none() {
+            self.leading_silence = self.leading_silence.saturating_add(n);
+            return Ok(());
+        }
+        self.spend(n)?;
+        // In blocks: a long gap is as long as the limit allows, and needs no buffer that long.
+        let zeros = vec![0.0; n.min(SILENCE_BLOCK) as usize];
+        let mut left = n;
+        while left > 0 {
+            let k = left.min(SILENCE_BLOCK) as usize;
+            self.resample(&zeros[..k])?;
+            left -= k as u64;
+        }
+        Ok(())
+    }
+
+    fn resample(&mut self, mono: &[f32]) -> Result<(), AudioError> {
+        if let Some((_, resampler)) = &mut self.stream {
+            let y = resampler.push(mono)?;
+            self.out.extend_from_slice(&y);
+        }
+        Ok(())
+    }
+
+    /// The 16 kHz samples. A stream that never told its rate must have been empty.
+    pub(super) fn finish(mut self) -> Result<Vec<f32>, AudioError> {
+        match &mut self.stream {
+            Some((_, resampler)) => {
+                let tail = resampler.finish()?;
+                self.out.extend_from_slice(&tail);
+                Ok(self.out)
+            }
+            None if self.leading_silence == 0 => Ok(Vec::new()),
+            None => Err(AudioError::CorruptHeader {
+                file: None,
+                detail: "the stream has no sample rate".into(),
+            }),
+        }
+    }
+}
+
+/// A sample rate from a header, refused as corrupt when no real recording could have it.
+pub(super) fn check_rate(rate: u32) -> Result<(), AudioError> {
+    if RATES.contains(&rate) {
+        return Ok(());
+    }
+    Err(AudioError::CorruptHeader {
+        file: None,
+        detail: format!(
+            "the header claims a sample rate of {rate} Hz (supported: {} to {} Hz)",
+            RATES.start(),
+            RATES.end()
+        ),
+    })
+}
+
+/// Append the average of each frame of `interleaved` (`channels` samples per frame) to `mono`.
+fn mix_into(mono: &mut Vec<f32>, interleaved: &[f32], channels: usize) {
+    if channels == 1 {
+        mono.extend_from_slice(interleaved);
+        return;
+    }
+    let scale = 1.0 / channels as f32;
+    mono.extend(
+        interleaved
+            .chunks_exact(channels)
+            .map(|frame| frame.iter().sum::<f32>() * scale),
+    );
+}
