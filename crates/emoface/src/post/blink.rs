@@ -87,7 +87,7 @@ impl BlinkSettings {
             .profile
             .iter()
             .enumerate()
-            .find(|(_, k)| !k.is_finite())
+            .find(|(_, k)| !(0.0..=1.0).contains(*k))
         {
             return Err(PostError::BlinkProfileValue { index, value });
         }

@@ -45,7 +45,8 @@ pub struct GazeSettings {
     pub centre_probability: f64,
     /// Smallest distance of an off-centre point from the centre. Default 0.1.
     pub min_radius: f64,
-    /// Largest distance of an off-centre point from the centre. Default 0.2.
+    /// Largest distance of an off-centre point from the centre, at most 1 (the face board's range
+    /// of the eye control). Default 0.2.
     pub max_radius: f64,
 }
 
@@ -88,7 +89,7 @@ impl GazeSettings {
                 return Err(PostError::NotFinite { name, value });
             }
         }
-        if self.min_radius < 0.0 || self.min_radius > self.max_radius {
+        if self.min_radius < 0.0 || self.min_radius > self.max_radius || self.max_radius > 1.0 {
             return Err(PostError::GazeRadius {
                 min_radius: self.min_radius,
                 max_radius: self.max_radius,

@@ -148,6 +148,11 @@ pub enum PostError {
     },
     #[error("smooth.window must be odd, got {window}")]
     EvenWindow { window: usize },
+    #[error(
+        "smooth.window must be at most {} frames, got {window}",
+        savgol::MAX_WINDOW
+    )]
+    WindowTooLarge { window: usize },
     #[error("smooth.window ({window}) must be larger than smooth.order ({order})")]
     WindowTooSmall { window: usize, order: usize },
     #[error("{name} must be a finite number, got {value}")]
@@ -161,7 +166,9 @@ pub enum PostError {
     BlinkRates { min_rate: f64, max_rate: f64 },
     #[error("blink.profile is empty: a blink needs at least one frame of multipliers")]
     EmptyBlinkProfile,
-    #[error("blink.profile[{index}] must be a finite number, got {value}")]
+    #[error(
+        "blink.profile[{index}] must be a multiplier from 0 (shut) to 1 (as it was), got {value}"
+    )]
     BlinkProfileValue { index: usize, value: f32 },
     #[error(
         "gaze intervals need min_interval <= max_interval, got min_interval {min_interval} and \
@@ -176,8 +183,8 @@ pub enum PostError {
     #[error("{name} is a probability and must be in [0, 1], got {value}")]
     Probability { name: &'static str, value: f64 },
     #[error(
-        "gaze radii need 0 <= min_radius <= max_radius, got min_radius {min_radius} and max_radius \
-         {max_radius}"
+        "gaze radii need 0 <= min_radius <= max_radius <= 1 (the eye control's range), got \
+         min_radius {min_radius} and max_radius {max_radius}"
     )]
     GazeRadius { min_radius: f64, max_radius: f64 },
 }

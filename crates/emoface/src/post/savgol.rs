@@ -11,11 +11,15 @@ use super::PostError;
 use crate::animation::Animation;
 use crate::rig::CONTROL_COUNT;
 
+/// Largest smoothing window, frames (4.25 s at 60 fps): smoothing costs `window` operations per value,
+/// and a wider window only flattens speech motion away.
+pub const MAX_WINDOW: usize = 255;
+
 /// Window and polynomial order of the smoothing filter.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SavgolSettings {
-    /// Frames in the window: odd and larger than `order`. Default 15.
+    /// Frames in the window: odd, larger than `order`, at most [`MAX_WINDOW`]. Default 15.
     pub window: usize,
     /// Degree of the fitted polynomial. Default 3.
     pub order: usize,
@@ -31,8 +35,14 @@ impl Default for SavgolSettings {
 }
 
 impl SavgolSettings {
-    /// Check that the filter is defined: an odd window larger than the order.
+    /// Check that the filter is defined: an odd window larger than the order, and not wider than
+    /// [`MAX_WINDOW`].
     pub fn validate(&self) -> Result<(), PostError> {
+        if self.window > MAX_WINDOW {
+            return Err(PostError::WindowTooLarge {
+                window: self.window,
+            });
+        }
         if self.window.is_multiple_of(2) {
             return Err(PostError::EvenWindow {
                 window: self.window,
