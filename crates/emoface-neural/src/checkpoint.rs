@@ -716,33 +716,36 @@ fn f32_tensor(bytes: &[u8], shape: &[usize]) -> candle_core::Result<Tensor> {
     Tensor::from_vec(values, shape, &Device::Cpu)
 }
 
-/// Write tensors with `config` in the metadata, so that the file says its form and sizes. The
-/// safetensors crate writes a temporary file beside `path` and renames it over `path`, so a process
-/// that has the old file mapped keeps reading it, and a failed write leaves no partial file.
+/// Write tensors with `config` in the metadata, so that the file says its form and sizes. The file
+/// is written as [`emoface::formats::write_atomically`] writes: to a temporary file beside `path`
+/// (made with the umask's mode, removed by the next command if this one is killed) renamed over
+/// `path`, so a process that has the old file mapped keeps reading it, and a failed write leaves no
+/// partial file.
 pub fn save_safetensors(
     tensors: &BTreeMap<&str, Tensor>,
     config: &EmoFaceConfig,
     path: &Path,
 ) -> Result<(), NeuralError> {
+    // A config this crate would refuse to read (a NaN would even be written as null) is not written.
+    config.validate()?;
     let json = serde_json::to_string(config).map_err(|e| NeuralError::Config(e.to_string()))?;
     let metadata = HashMap::from([(METADATA_CONFIG.to_string(), json)]);
     let data: Vec<(&str, Tensor)> = tensors
         .iter()
         .map(|(k, t)| Ok((*k, t.contiguous()?)))
         .collect::<Result<_, NeuralError>>()?;
-    let err = |source| NeuralError::Write {
+    let bytes =
+        safetensors::tensor::serialize(data, Some(metadata)).map_err(|e| NeuralError::Write {
+            path: path.into(),
+            source: std::io::Error::other(e),
+        })?;
+    emoface::formats::write_atomically(path, &bytes).map_err(|e| NeuralError::Write {
         path: path.into(),
-        source,
-    };
-    safetensors::tensor::serialize_to_file(data, Some(metadata), path)
-        .map_err(|e| err(std::io::Error::other(e)))?;
-    // The temporary file's private mode (0600) would otherwise stay with the checkpoint.
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o644)).map_err(err)?;
-    }
-    Ok(())
+        source: match e {
+            emoface::formats::FormatError::Write { source, .. } => source,
+            other => std::io::Error::other(other.to_string()),
+        },
+    })
 }
 
 /// A Hugging Face wav2vec 2.0 model: a directory, or a hub id found in the local hub cache

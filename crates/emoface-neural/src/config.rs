@@ -128,6 +128,37 @@ impl Wav2Vec2Config {
                 self.conv_stride.len()
             )));
         }
+        for (name, values) in [
+            ("conv_dim", &self.conv_dim),
+            ("conv_kernel", &self.conv_kernel),
+            ("conv_stride", &self.conv_stride),
+        ] {
+            if let Some((i, v)) = values
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !(1..=MAX_CONV).contains(*v))
+            {
+                return Err(NeuralError::Config(format!(
+                    "{name}[{i}] is {v}; it must be from 1 to {MAX_CONV}"
+                )));
+            }
+        }
+        let hop = self
+            .conv_stride
+            .iter()
+            .try_fold(1usize, |h, &s| h.checked_mul(s).filter(|&h| h <= MAX_HOP));
+        if hop.is_none() {
+            return Err(NeuralError::Config(format!(
+                "the conv strides {:?} step more than {MAX_HOP} samples between frames",
+                self.conv_stride
+            )));
+        }
+        positive(&[
+            ("hidden_size", self.hidden_size),
+            ("intermediate_size", self.intermediate_size),
+            ("num_conv_pos_embeddings", self.num_conv_pos_embeddings),
+        ])?;
+        check_eps("audio.layer_norm_eps", self.layer_norm_eps)?;
         check_heads("audio encoder", self.hidden_size, self.num_attention_heads)?;
         if self.num_conv_pos_embedding_groups == 0
             || !self
@@ -210,6 +241,12 @@ impl EmoFaceConfig {
 
     pub(crate) fn validate(&self) -> Result<(), NeuralError> {
         self.audio.validate()?;
+        positive(&[
+            ("emotion_dim", self.emotion_dim),
+            ("d_model", self.d_model),
+            ("ffn_dim", self.ffn_dim),
+        ])?;
+        check_eps("layer_norm_eps", self.layer_norm_eps)?;
         match self.decoder {
             Decoder::Transformer => check_heads("Audio2Rig", self.d_model, self.heads),
             Decoder::Lstm { layers: 0 } | Decoder::Fc { layers: 0 } => {
@@ -294,6 +331,29 @@ impl EmoFaceConfig {
         config.validate()?;
         Ok(config)
     }
+}
+
+/// Largest conv width, kernel or stride a config may give (the base stack's are 512, 10 and 5).
+const MAX_CONV: usize = 4096;
+/// Largest product of the conv strides: samples between frames (the base stack's is 320).
+const MAX_HOP: usize = 16_000;
+
+fn positive(sizes: &[(&str, usize)]) -> Result<(), NeuralError> {
+    match sizes.iter().find(|(_, v)| *v == 0) {
+        Some((name, _)) => Err(NeuralError::Config(format!("{name} must be at least 1"))),
+        None => Ok(()),
+    }
+}
+
+/// A layer norm's epsilon: positive, finite and small (the base config's is 1e-5), or the
+/// normalisation divides by nothing or by noise.
+fn check_eps(name: &str, eps: f64) -> Result<(), NeuralError> {
+    if eps.is_finite() && eps > 0.0 && eps <= 1.0 {
+        return Ok(());
+    }
+    Err(NeuralError::Config(format!(
+        "{name} is {eps:?}; it must be greater than 0 and at most 1"
+    )))
 }
 
 fn check_heads(what: &str, width: usize, heads: usize) -> Result<(), NeuralError> {

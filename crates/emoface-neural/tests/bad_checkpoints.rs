@@ -137,6 +137,58 @@ fn bad_metadata_config() {
     assert!(e.contains("has shape") && e.contains("expected"), "{e}");
 }
 
+/// Sizes in a checkpoint's metadata that would divide by zero or normalise by nothing (issue 18):
+/// refused, named, before any layer is built.
+#[test]
+fn metadata_sizes_that_cannot_work_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = checkpoint::load(&fixture("tiny_b.pth")).unwrap();
+    let good = serde_json::to_value(EmoFace::from_weights(&w).unwrap().config()).unwrap();
+    let tensors = w.tensors().unwrap();
+    let cases: Vec<(&str, serde_json::Value, &str)> = vec![
+        ("/audio/conv_stride/0", 0.into(), "conv_stride[0] is 0"),
+        ("/audio/conv_kernel/3", 0.into(), "conv_kernel[3] is 0"),
+        (
+            "/audio/conv_stride/1",
+            (1u64 << 40).into(),
+            "conv_stride[1]",
+        ),
+        (
+            "/audio/conv_stride",
+            serde_json::json!([4000, 4000, 4000, 4000, 4000, 4000, 4000]),
+            "conv strides",
+        ),
+        ("/layer_norm_eps", (-1e30).into(), "layer_norm_eps is -1e30"),
+        (
+            "/audio/layer_norm_eps",
+            0.0.into(),
+            "audio.layer_norm_eps is 0.0",
+        ),
+        ("/audio/layer_norm_eps", 1e300.into(), "at most 1"),
+        ("/ffn_dim", 0.into(), "ffn_dim must be at least 1"),
+    ];
+    for (pointer, value, needle) in cases {
+        let mut config = good.clone();
+        *config.pointer_mut(pointer).unwrap() = value;
+        let metadata = HashMap::from([(
+            emoface_neural::config::METADATA_CONFIG.to_string(),
+            config.to_string(),
+        )]);
+        let path = dir.path().join("m.safetensors");
+        let data: Vec<(&str, Tensor)> = tensors.iter().map(|(k, t)| (*k, t.clone())).collect();
+        safetensors::tensor::serialize_to_file(data, Some(metadata), &path).unwrap();
+        let e = error_of(&path);
+        assert!(e.contains(needle), "{pointer}: {e}");
+    }
+    // Nor does the library write such a file.
+    let mut config = EmoFace::from_weights(&w).unwrap().config().clone();
+    config.layer_norm_eps = f64::NAN;
+    let path = dir.path().join("nan.safetensors");
+    let e = checkpoint::save_safetensors(&tensors, &config, &path).unwrap_err();
+    assert!(e.to_string().contains("layer_norm_eps"), "{e}");
+    assert!(!path.exists());
+}
+
 /// `torch.save({"model": {...}, "epoch": 3})` is read from its key, and says so.
 #[test]
 fn nested_state_dict_is_found_and_reported() {
