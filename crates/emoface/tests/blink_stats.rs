@@ -289,7 +289,10 @@ fn openface_keeps_the_most_confident_of_several_faces() {
         (3, 0.85, 1, Some(b)),
     ];
     let track = parse(&openface_csv(&rows), LandmarkFormat::OpenFace).unwrap();
-    assert_eq!(track.frames, vec![Some(b), Some(a), Some(b)]);
+    assert_eq!(
+        track.frames,
+        vec![Some(Box::new(b)), Some(Box::new(a)), Some(Box::new(b))]
+    );
 
     // A byte-order mark, as spreadsheet programs write, does not hide the first column.
     let dir = tempfile::tempdir().unwrap();
@@ -684,6 +687,14 @@ fn malformed_landmark_files_name_file_line_and_column() {
     let err = landmark_error(&back, plain);
     assert!(
         err.contains("line 3") && err.contains("must increase"),
+        "{err}"
+    );
+
+    // A jump that would need gigabytes of gaps (5 million frames of 1 KB each) is refused.
+    let far = openface_csv(&[(1, 0.9, 1, Some(f)), (5_000_001, 0.9, 1, Some(f))]);
+    let err = landmark_error(&far, plain);
+    assert!(
+        err.contains("line 3") && err.contains("longer than 4000000 frames"),
         "{err}"
     );
 

@@ -55,6 +55,6 @@ pub fn ear_track(track: &LandmarkTrack) -> Vec<Option<FrameEar>> {
     track
         .frames
         .iter()
-        .map(|f| f.as_ref().and_then(frame_ear))
+        .map(|f| f.as_deref().and_then(frame_ear))
         .collect()
 }

@@ -34,6 +34,10 @@ pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.8;
 /// would otherwise allocate a gap of that size.
 const MAX_FRAME_JUMP: u64 = 10_000_000;
 
+/// Most frames a track may have: 37 hours at 30 fps. A frame without a face costs 32 bytes, so the
+/// gaps a short file can ask for cost at most 128 MB.
+pub const MAX_FRAMES: u64 = 4_000_000;
+
 /// Which landmark format a file is in.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum LandmarkFormat {
@@ -66,8 +70,9 @@ impl Default for ReadOptions {
 /// The landmarks of consecutive frames of one video.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LandmarkTrack {
-    /// One entry per frame; `None` where the tracker found no usable face.
-    pub frames: Vec<Option<[Point; LANDMARK_COUNT]>>,
+    /// One entry per frame; `None` where the tracker found no usable face (boxed: a gap costs a
+    /// pointer, not 68 points).
+    pub frames: Vec<Option<Box<[Point; LANDMARK_COUNT]>>>,
     /// The tracker's number of `frames[0]` (OpenFace counts from 1; plain files count rows from 0).
     pub first_frame: u64,
     /// Time of each frame in seconds, where the file gives it (OpenFace's `timestamp`).
@@ -128,12 +133,12 @@ pub fn parse_landmarks(text: &str, path: &Path, options: &ReadOptions) -> Result
 }
 
 /// `None` when any coordinate is not finite: trackers write NaN for a face they lost.
-fn finite_face(points: [Point; LANDMARK_COUNT]) -> Option<[Point; LANDMARK_COUNT]> {
+fn finite_face(points: [Point; LANDMARK_COUNT]) -> Option<Box<[Point; LANDMARK_COUNT]>> {
     points
         .iter()
         .flatten()
         .all(|v| v.is_finite())
-        .then_some(points)
+        .then(|| Box::new(points))
 }
 
 fn parse_plain<'a>(
@@ -268,7 +273,7 @@ fn parse_openface<'a>(
     let names: Vec<&str> = header.split(',').map(str::trim).collect();
     let columns = OpenFaceColumns::from_header(&names, path, header_line)?;
 
-    let mut frames: Vec<Option<[Point; LANDMARK_COUNT]>> = Vec::new();
+    let mut frames: Vec<Option<Box<[Point; LANDMARK_COUNT]>>> = Vec::new();
     let mut timestamps = Vec::new();
     // Confidence of the row kept for each frame, to choose between several faces of one frame.
     let mut kept_confidence: Vec<f64> = Vec::new();
@@ -342,6 +347,16 @@ fn parse_openface<'a>(
                 problem: format!(
                     "frame numbers must increase: frame {frame} comes after frame {}",
                     next - 1
+                ),
+            });
+        }
+        if frame - first_frame >= MAX_FRAMES {
+            return Err(BlinkStatsError::Parse {
+                path: path.to_path_buf(),
+                line,
+                column: columns.frame.map(|c| c + 1),
+                problem: format!(
+                    "frame {frame} would make the track longer than {MAX_FRAMES} frames"
                 ),
             });
         }
