@@ -884,32 +884,26 @@ impl State {
     }
 }
 
-/// Write `path` through a temporary file in its folder, synced, then renamed over it.
+/// Write `path` through a temporary file in its folder, synced, then renamed over it. `write` may
+/// replace the temporary file with its own (safetensors does): the file renamed over `path` gets
+/// the mode the temporary file was made with (0666 less the umask).
 fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let err = |source| Error::Write {
         path: path.to_path_buf(),
         source,
     };
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let tmp = tempfile::Builder::new()
-        .prefix(TEMP_PREFIX)
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(err)?;
+    let tmp = emoface::formats::TempOutput::beside(path, TEMP_PREFIX, ".tmp").map_err(err)?;
+    let mode = tmp.mode();
     write(tmp.path())?;
-    let file = std::fs::File::open(tmp.path()).map_err(err)?;
-    file.sync_all().map_err(err)?;
+    std::fs::File::open(tmp.path())
+        .and_then(|f| f.sync_all())
+        .map_err(err)?;
     #[cfg(unix)]
-    {
+    if let Some(mode) = mode {
         use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))
-            .map_err(err)?;
+        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(mode)).map_err(err)?;
     }
-    tmp.persist(path).map_err(|e| err(e.error))?;
-    Ok(())
+    tmp.persist(path).map_err(err)
 }
 
 /// The lock file a live run holds in its folder.
@@ -937,20 +931,6 @@ fn lock(dir: &Path) -> Result<std::fs::File> {
     Ok(file)
 }
 
-/// Remove the temporary files a killed run left in `dir`.
-fn remove_leftovers(dir: &Path) {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for entry in entries.flatten() {
-        let name = entry.file_name();
-        let name = name.to_string_lossy();
-        if name.starts_with(TEMP_PREFIX) && name.ends_with(".tmp") {
-            let _ = std::fs::remove_file(entry.path());
-        }
-    }
-}
-
 /// Write a model checkpoint (safetensors with its config), atomically.
 pub fn write_checkpoint(params: &Params, config: &EmoFaceConfig, path: &Path) -> Result<()> {
     let tensors = params.to_tensors()?;
@@ -958,7 +938,7 @@ pub fn write_checkpoint(params: &Params, config: &EmoFaceConfig, path: &Path) ->
         .iter()
         .map(|(k, t)| (k.as_str(), t.clone()))
         .collect();
-    atomically(path, |tmp| Ok(save_safetensors(&refs, config, tmp)?))
+    Ok(save_safetensors(&refs, config, path)?)
 }
 
 /// The inference network of some parameters.

@@ -1,5 +1,7 @@
 //! The engine's output: `T` frames of the 174 face-board controls at a fixed frame rate.
 
+use thiserror::Error;
+
 use crate::rig::{CONTROL_COUNT, Rig};
 
 /// Frame rate of EmoFace animation (frames per second).
@@ -7,6 +9,30 @@ pub const FPS: u32 = 60;
 
 /// One frame: a value for every column of the [`Rig`], in column order.
 pub type Frame = [f32; CONTROL_COUNT];
+
+/// A NaN or infinite value where a finished animation is written or sent. Inputs are checked so
+/// that none arises; every writer checks again, so that none ever reaches a file or a client.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error("frame {frame}, control {control}: {value} is not a finite number; nothing was written")]
+pub struct NonFiniteValue {
+    pub frame: usize,
+    pub control: String,
+    pub value: f32,
+}
+
+/// The first NaN or infinite value of `frames`, as an error; `first` is the number of `frames[0]`.
+pub fn check_finite(frames: &[Frame], first: usize) -> Result<(), NonFiniteValue> {
+    for (t, frame) in frames.iter().enumerate() {
+        if let Some(c) = frame.iter().position(|v| !v.is_finite()) {
+            return Err(NonFiniteValue {
+                frame: first + t,
+                control: Rig::metahuman().column_key(c).into_owned(),
+                value: frame[c],
+            });
+        }
+    }
+    Ok(())
+}
 
 /// A `T x 174` animation.
 #[derive(Clone, Debug, PartialEq)]
@@ -72,6 +98,11 @@ impl Animation {
         for (frame, &v) in self.frames.iter_mut().zip(values) {
             frame[column] = v;
         }
+    }
+
+    /// The first NaN or infinite value, as an error.
+    pub fn check_finite(&self) -> Result<(), NonFiniteValue> {
+        check_finite(&self.frames, 0)
     }
 
     /// Clamp every value into the face board's range for its control.

@@ -15,32 +15,34 @@
 //! | `seed` | optional | seed of the item's blinks and gaze |
 //!
 //! Every item writes `<out>/<output>.<extension>` for each of its formats. Output names must be
-//! unique across the whole manifest (so that shards never collide), and must stay inside the folder.
+//! unique across the whole manifest (so that shards never collide), must stay inside the folder (a
+//! symbolic link inside it that leads out is refused when the item is made), and must not take the
+//! summary's name (`batch-summary.json`, `batch-summary-<i>-of-<n>.json`).
 //!
 //! # Determinism
 //! An item's blinks and gaze use its `seed`, or else `run seed XOR FNV-1a-64(output name)`: the same
 //! item gives the same files whichever shard, job or resumed run makes it.
 //!
 //! # Resuming
-//! An item is done when all its outputs exist: every file is written to a temporary file and renamed,
-//! so a file that exists is complete. A run skips done items; an item cut off half-way (some outputs
-//! written) is made again, whole. A run holds a lock file in `<out>/.emoface-batch/` and names its
-//! temporary files after it; the next run deletes the temporary files of runs whose lock is free (they
-//! died), so a killed run leaves nothing behind once the next one starts, while runs of other shards
-//! writing to the same folder at the same time keep theirs.
+//! An item is done when all its outputs exist as regular files (a symbolic link does not count):
+//! every file is written to a temporary file and renamed, so a file that exists is complete. A run
+//! skips done items; an item cut off half-way (some outputs written) is made again, whole. A writer
+//! holds a lock on its temporary file while it writes; a run starts by deleting the unlocked ones
+//! ([`crate::formats::remove_stale_temp_files`]) from every folder of the manifest, so a killed run
+//! leaves nothing behind once the next one starts, while runs of other shards writing to the same
+//! folder at the same time keep theirs.
 //!
 //! # Sharding
 //! `--shard i/n` (0-based: `0/4` .. `3/4`) takes the items whose 0-based manifest index `k` has
 //! `k % n == i`. The `n` shards of a manifest cover every item exactly once.
 
 use std::collections::{BTreeSet, HashMap};
-use std::fs::File;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Component, Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -51,9 +53,6 @@ use crate::formats;
 use crate::output::Output;
 use crate::post::{self, PostSettings};
 use crate::preview::PreviewOptions;
-
-/// Folder inside the output folder for the runs' lock files.
-pub const STATE_DIR: &str = ".emoface-batch";
 
 /// A problem with a manifest, a shard or the output folder (problems of single items are reported
 /// per item instead, and do not stop the run).
@@ -376,9 +375,12 @@ pub struct PlannedItem {
 }
 
 impl PlannedItem {
-    /// True when every output exists (so the item is complete: outputs are written atomically).
+    /// True when every output exists as a regular file (so the item is complete: outputs are
+    /// written atomically). A symbolic link is not an output this run made, whatever it points to.
     pub fn is_done(&self) -> bool {
-        self.outputs.iter().all(|(_, p)| p.is_file())
+        self.outputs
+            .iter()
+            .all(|(_, p)| std::fs::symlink_metadata(p).is_ok_and(|m| m.is_file()))
     }
 }
 
@@ -408,7 +410,17 @@ pub fn plan(manifest: &Manifest, out_dir: &Path, shard: Shard) -> Result<Plan, B
     for item in &manifest.items {
         let mut outputs = Vec::new();
         for &kind in &item.formats {
-            let path = out_dir.join(format!("{}.{}", item.output, kind.extension()));
+            let name = format!("{}.{}", item.output, kind.extension());
+            if Summary::is_file_name(&name) {
+                return Err(BatchError::Manifest {
+                    path: manifest.path.clone(),
+                    line: item.line,
+                    problem: format!(
+                        "output {name} would take the batch summary's name; choose another output name"
+                    ),
+                });
+            }
+            let path = out_dir.join(name);
             if let Some(&other) = seen.get(&path) {
                 return Err(BatchError::Manifest {
                     path: manifest.path.clone(),
@@ -463,6 +475,8 @@ pub type EngineSource<'a> = &'a (dyn Fn(Option<&Path>) -> Result<Box<dyn Engine>
 pub struct RunOptions {
     /// Worker threads.
     pub jobs: usize,
+    /// Longest clip, seconds: an item whose audio is longer fails once that much is decoded.
+    pub max_clip_s: f64,
     /// Post-processing; each item's seed replaces `post.seed` (see [`item_seed`]).
     pub post: PostSettings,
     /// Preview settings.
@@ -479,6 +493,9 @@ pub enum Outcome {
     Done {
         /// Seconds of speech.
         audio_s: f64,
+        /// Set when the item's audio held less than its header declared.
+        #[serde(skip_serializing_if = "Option::is_none")]
+        warning: Option<String>,
     },
     /// Failed. Outputs it had already written stay (they are complete files); the item counts as done
     /// only once all of them exist.
@@ -501,7 +518,7 @@ pub struct Progress {
     pub audio_s: f64,
 }
 
-/// A failed item in the summary.
+/// A failed item, or one made with a warning, in the summary.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Failure {
     /// Manifest line.
@@ -543,6 +560,8 @@ pub struct Summary {
     pub items_per_s: f64,
     /// Temporary files of dead runs that this run deleted.
     pub stale_files_removed: usize,
+    /// Items made with a warning (audio cut short); `reason` says what.
+    pub warnings: Vec<Failure>,
 }
 
 impl Summary {
@@ -555,109 +574,55 @@ impl Summary {
             format!("batch-summary-{}-of-{}.json", shard.index, shard.count)
         }
     }
-}
 
-/// The lock of a live run, and the prefix of its temporary files.
-struct RunLock {
-    path: PathBuf,
-    // Held open: the lock lives as long as the file handle.
-    _file: File,
-    temp_prefix: String,
-}
-
-fn temp_prefix_of(run_id: &str) -> String {
-    format!(".emoface-batch-{run_id}-")
-}
-
-impl RunLock {
-    fn take(out_dir: &Path) -> Result<RunLock, BatchError> {
-        let err = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| BatchError::OutDir { path, source }
+    /// Whether `name`, relative to the output folder, is the summary of some shard.
+    pub fn is_file_name(name: &str) -> bool {
+        let Some(rest) = name.strip_prefix("batch-summary") else {
+            return false;
         };
-        let state = out_dir.join(STATE_DIR);
-        std::fs::create_dir_all(&state).map_err(err(&state))?;
-        let nanos = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos());
-        let run_id = format!("{}-{nanos}", std::process::id());
-        let path = state.join(format!("run-{run_id}.lock"));
-        let file = File::create(&path).map_err(err(&path))?;
-        fs4::FileExt::try_lock(&file).map_err(|e| BatchError::OutDir {
-            path: path.clone(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-        Ok(RunLock {
-            path,
-            _file: file,
-            temp_prefix: temp_prefix_of(&run_id),
+        let Some(rest) = rest.strip_suffix(".json") else {
+            return false;
+        };
+        let Some(rest) = rest.strip_prefix('-') else {
+            return rest.is_empty();
+        };
+        rest.split_once("-of-").is_some_and(|(i, n)| {
+            [i, n]
+                .iter()
+                .all(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
         })
     }
 }
 
-impl Drop for RunLock {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
-        // Only removed when no other run's lock is left in it.
-        if let Some(state) = self.path.parent() {
-            let _ = std::fs::remove_dir(state);
-        }
-    }
-}
-
-/// Delete the temporary files of runs that died (their lock file is no longer locked) from `dirs`;
-/// returns how many files went.
-fn remove_dead_runs_files(out_dir: &Path, dirs: &BTreeSet<PathBuf>, own: &Path) -> usize {
-    let Ok(entries) = std::fs::read_dir(out_dir.join(STATE_DIR)) else {
-        return 0;
+/// Create the folder of an output inside `out_dir`, refusing one that a symbolic link leads out of
+/// the output folder.
+fn output_folder(out_dir: &Path, path: &Path) -> Result<(), String> {
+    let Some(parent) = path.parent() else {
+        return Ok(());
     };
-    let mut removed = 0;
-    for entry in entries.flatten() {
-        let path = entry.path();
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let Some(run_id) = name
-            .strip_prefix("run-")
-            .and_then(|n| n.strip_suffix(".lock"))
-        else {
-            continue;
-        };
-        if path == own {
-            continue;
-        }
-        let Ok(file) = File::open(&path) else {
-            continue;
-        };
-        // Locked: that run is alive; leave its files alone.
-        if fs4::FileExt::try_lock(&file).is_err() {
-            continue;
-        }
-        let prefix = temp_prefix_of(run_id);
-        for dir in dirs {
-            let Ok(files) = std::fs::read_dir(dir) else {
-                continue;
-            };
-            for f in files.flatten() {
-                let n = f.file_name().to_string_lossy().into_owned();
-                if n.starts_with(&prefix)
-                    && n.ends_with(".tmp")
-                    && std::fs::remove_file(f.path()).is_ok()
-                {
-                    removed += 1;
-                }
-            }
-        }
-        drop(file);
-        let _ = std::fs::remove_file(&path);
+    std::fs::create_dir_all(parent)
+        .map_err(|e| format!("cannot create {}: {e}", parent.display()))?;
+    let real = |p: &Path| {
+        p.canonicalize()
+            .map_err(|e| format!("cannot resolve {}: {e}", p.display()))
+    };
+    if !real(parent)?.starts_with(real(out_dir)?) {
+        return Err(format!(
+            "{} leads outside the output folder {} (through a symbolic link); refusing to write there",
+            parent.display(),
+            out_dir.display()
+        ));
     }
-    removed
+    Ok(())
 }
 
+/// Make an item; its seconds of speech, and a warning when its audio was cut short.
 fn make_item(
     planned: &PlannedItem,
+    out_dir: &Path,
     options: &RunOptions,
     engine: &dyn Engine,
-    temp_prefix: &str,
-) -> Result<f64, String> {
+) -> Result<(f64, Option<String>), String> {
     let item = &planned.item;
     let one_line = |e: &dyn std::error::Error| e.to_string();
     let emotion = match &item.emotion {
@@ -668,7 +633,8 @@ fn make_item(
     }
     .with_transition(DEFAULT_TRANSITION_S)
     .map_err(|e| one_line(&e))?;
-    let speech = crate::audio::load(&item.audio).map_err(|e| one_line(&e))?;
+    let limits = crate::audio::DecodeLimits::max_s(options.max_clip_s);
+    let speech = crate::audio::load_with(&item.audio, &limits).map_err(|e| one_line(&e))?;
     let mut anim = engine
         .animate(&speech, &emotion)
         .map_err(|e| one_line(&e))?;
@@ -676,14 +642,14 @@ fn make_item(
     settings.seed = item_seed(item, options.post.seed);
     post::apply(&mut anim, &settings).map_err(|e| one_line(&e))?;
     for (kind, path) in &planned.outputs {
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent)
-                .map_err(|e| format!("cannot create {}: {e}", parent.display()))?;
-        }
-        kind.write_with_prefix(&anim, Some(&speech), path, &options.preview, temp_prefix)
+        output_folder(out_dir, path)?;
+        kind.write(&anim, Some(&speech), path, &options.preview)
             .map_err(|e| one_line(&e))?;
     }
-    Ok(speech.duration_s())
+    let warning = speech
+        .truncation()
+        .map(|t| format!("{}: {t}", item.audio.display()));
+    Ok((speech.duration_s(), warning))
 }
 
 /// The message of a caught panic.
@@ -707,8 +673,11 @@ pub fn run(
         path: plan.out_dir.clone(),
         source,
     })?;
-    let lock = RunLock::take(&plan.out_dir)?;
-    let stale_files_removed = remove_dead_runs_files(&plan.out_dir, &plan.dirs, &lock.path);
+    let stale_files_removed = plan
+        .dirs
+        .iter()
+        .map(|d| formats::remove_stale_temp_files(d))
+        .sum();
 
     let mut outcomes: Vec<Option<Outcome>> = plan
         .items
@@ -744,13 +713,13 @@ pub fn run(
                         .or_insert_with(|| engines(model.as_deref()));
                     let made = match engine {
                         Ok(engine) => catch_unwind(AssertUnwindSafe(|| {
-                            make_item(planned, options, engine.as_ref(), &lock.temp_prefix)
+                            make_item(planned, &plan.out_dir, options, engine.as_ref())
                         }))
                         .unwrap_or_else(|p| Err(format!("internal error: {}", panic_message(&*p)))),
                         Err(reason) => Err(reason.clone()),
                     };
                     let outcome = match made {
-                        Ok(audio_s) => Outcome::Done { audio_s },
+                        Ok((audio_s, warning)) => Outcome::Done { audio_s, warning },
                         Err(reason) => Outcome::Failed { reason },
                     };
                     // A poisoned lock only means another worker panicked while holding it, which
@@ -759,7 +728,7 @@ pub fn run(
                     let (list, state) = &mut *guard;
                     state.finished += 1;
                     match &outcome {
-                        Outcome::Done { audio_s } => state.audio_s += audio_s,
+                        Outcome::Done { audio_s, .. } => state.audio_s += audio_s,
                         Outcome::Failed { .. } => state.failed += 1,
                         Outcome::Skipped => {}
                     }
@@ -782,23 +751,31 @@ pub fn run(
     let audio_s: f64 = outcomes
         .iter()
         .map(|o| match o {
-            Outcome::Done { audio_s } => *audio_s,
+            Outcome::Done { audio_s, .. } => *audio_s,
             _ => 0.0,
         })
         .sum();
-    let failed: Vec<Failure> = plan
-        .items
-        .iter()
-        .zip(&outcomes)
-        .filter_map(|(p, o)| match o {
-            Outcome::Failed { reason } => Some(Failure {
-                line: p.item.line,
-                output: p.item.output.clone(),
-                reason: reason.clone(),
-            }),
-            _ => None,
-        })
-        .collect();
+    let listed = |pick: &dyn Fn(&Outcome) -> Option<String>| -> Vec<Failure> {
+        plan.items
+            .iter()
+            .zip(&outcomes)
+            .filter_map(|(p, o)| {
+                pick(o).map(|reason| Failure {
+                    line: p.item.line,
+                    output: p.item.output.clone(),
+                    reason,
+                })
+            })
+            .collect()
+    };
+    let failed = listed(&|o| match o {
+        Outcome::Failed { reason } => Some(reason.clone()),
+        _ => None,
+    });
+    let warnings = listed(&|o| match o {
+        Outcome::Done { warning, .. } => warning.clone(),
+        _ => None,
+    });
     let done = outcomes
         .iter()
         .filter(|o| matches!(o, Outcome::Done { .. }))
@@ -823,14 +800,13 @@ pub fn run(
             0.0
         },
         stale_files_removed,
+        warnings,
     };
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
     let summary_path = plan.out_dir.join(Summary::file_name(plan.shard));
-    formats::write_atomically_with_prefix(&summary_path, json.as_bytes(), &lock.temp_prefix)
-        .map_err(|e| BatchError::OutDir {
-            path: summary_path.clone(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-    drop(lock);
+    formats::write_atomically(&summary_path, json.as_bytes()).map_err(|e| BatchError::OutDir {
+        path: summary_path.clone(),
+        source: std::io::Error::other(e.to_string()),
+    })?;
     Ok((summary, outcomes))
 }

@@ -16,6 +16,8 @@ pub enum Error {
     #[error(transparent)]
     Format(#[from] crate::formats::FormatError),
     #[error(transparent)]
+    NonFinite(#[from] crate::animation::NonFiniteValue),
+    #[error(transparent)]
     Output(#[from] crate::output::UnknownOutput),
     #[error(transparent)]
     LiveLink(#[from] crate::live_link::LiveLinkError),

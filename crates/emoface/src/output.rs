@@ -71,7 +71,8 @@ impl Output {
         }
     }
 
-    /// Write `anim` to `path`, atomically; previews show and play `speech` when given.
+    /// Write `anim` to `path`, atomically; previews show and play `speech` when given. A NaN or
+    /// infinite value is refused, and nothing is written.
     pub fn write(
         self,
         anim: &Animation,
@@ -79,32 +80,15 @@ impl Output {
         path: &Path,
         options: &PreviewOptions,
     ) -> Result<()> {
-        self.write_with_prefix(anim, speech, path, options, formats::TEMP_PREFIX)
-    }
-
-    /// [`Output::write`] with temporary files named `<temp_prefix>XXXXXX.tmp`.
-    pub fn write_with_prefix(
-        self,
-        anim: &Animation,
-        speech: Option<&Speech>,
-        path: &Path,
-        options: &PreviewOptions,
-        temp_prefix: &str,
-    ) -> Result<()> {
+        anim.check_finite()?;
         match self {
-            Output::Animation(f) => formats::write_atomically_with_prefix(
-                path,
-                formats::to_string(anim, f).as_bytes(),
-                temp_prefix,
-            )?,
-            Output::Export(e) => formats::write_atomically_with_prefix(
-                path,
-                exports::to_string(anim, e)?.as_bytes(),
-                temp_prefix,
-            )?,
-            Output::Preview(p) => {
-                preview::write_file_with_prefix(anim, speech, path, p, options, temp_prefix)?
+            Output::Animation(f) => {
+                formats::write_atomically(path, formats::to_string(anim, f).as_bytes())?
             }
+            Output::Export(e) => {
+                formats::write_atomically(path, exports::to_string(anim, e)?.as_bytes())?
+            }
+            Output::Preview(p) => preview::write_file(anim, speech, path, p, options)?,
         }
         Ok(())
     }

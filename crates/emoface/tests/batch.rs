@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use emoface::batch::{
-    self, BatchError, EmotionSpec, Manifest, Outcome, RunOptions, STATE_DIR, Shard,
+    self, BatchError, EmotionSpec, Manifest, Outcome, RunOptions, Shard, Summary,
 };
 use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
 use emoface::exports::Export;
@@ -162,52 +162,158 @@ fn engines(model: Option<&Path>) -> Result<Box<dyn Engine>, String> {
     }
 }
 
+fn options() -> RunOptions {
+    RunOptions {
+        jobs: 2,
+        max_clip_s: 60.0,
+        post: PostSettings::default(),
+        preview: PreviewOptions::default(),
+    }
+}
+
+fn speech_fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/speech/speech_16k.wav")
+}
+
 #[test]
 fn a_run_removes_dead_runs_temporary_files_and_keeps_live_ones() {
     let dir = tempfile::tempdir().unwrap();
-    let audio = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/speech/speech_16k.wav");
     let m = write(
         dir.path(),
         "m.csv",
-        &format!("audio,output\n{a},one\n{a},sub/two\n", a = audio.display()),
+        &format!(
+            "audio,output\n{a},one\n{a},sub/two\n",
+            a = speech_fixture().display()
+        ),
     );
     let out = dir.path().join("out");
-    let state = out.join(STATE_DIR);
     std::fs::create_dir_all(out.join("sub")).unwrap();
-    std::fs::create_dir_all(&state).unwrap();
-    // A dead run: its lock file is not locked; its temporary files are left in two folders.
-    std::fs::write(state.join("run-11-22.lock"), "").unwrap();
-    std::fs::write(out.join(".emoface-batch-11-22-aaaa.tmp"), "partial").unwrap();
+    // A dead writer's temporary files (nothing holds their lock), in two folders of the manifest.
+    std::fs::write(out.join(".emoface-aaaa.tmp"), "partial").unwrap();
     std::fs::write(out.join("sub/.emoface-batch-11-22-bbbb.tmp"), "partial").unwrap();
-    // A live run (this test holds its lock): its temporary file must stay.
-    let live = std::fs::File::create(state.join("run-33-44.lock")).unwrap();
+    // A live writer (this test holds its lock): its temporary file must stay.
+    let live_path = out.join("sub/.emoface-cccc.tmp");
+    std::fs::write(&live_path, "being written").unwrap();
+    let live = std::fs::File::open(&live_path).unwrap();
     fs4::FileExt::try_lock(&live).unwrap();
-    std::fs::write(
-        out.join("sub/.emoface-batch-33-44-cccc.tmp"),
-        "being written",
-    )
-    .unwrap();
+    // Not ours: other names, and a link with our name.
+    std::fs::write(out.join(".emoface-notes.txt"), "keep").unwrap();
+    std::os::unix::fs::symlink("/nonexistent", out.join(".emoface-link.tmp")).unwrap();
 
     let manifest = Manifest::read(&m, &[TXT]).unwrap();
     let plan = batch::plan(&manifest, &out, Shard::ALL).unwrap();
-    let options = RunOptions {
-        jobs: 2,
-        post: PostSettings::default(),
-        preview: PreviewOptions::default(),
-    };
-    let (summary, outcomes) = batch::run(&plan, &options, &engines, &|_| {}).unwrap();
+    let (summary, outcomes) = batch::run(&plan, &options(), &engines, &|_| {}).unwrap();
     assert_eq!(summary.stale_files_removed, 2);
     assert_eq!(summary.done, 2);
     assert!(outcomes.iter().all(|o| matches!(o, Outcome::Done { .. })));
-    assert!(!out.join(".emoface-batch-11-22-aaaa.tmp").exists());
+    assert!(!out.join(".emoface-aaaa.tmp").exists());
     assert!(!out.join("sub/.emoface-batch-11-22-bbbb.tmp").exists());
-    assert!(!state.join("run-11-22.lock").exists());
-    assert!(out.join("sub/.emoface-batch-33-44-cccc.tmp").exists());
-    assert!(
-        state.join("run-33-44.lock").exists(),
-        "the live run's lock stays"
-    );
+    assert!(live_path.exists(), "the live writer's file stays");
+    assert!(out.join(".emoface-notes.txt").exists());
+    assert!(out.join(".emoface-link.tmp").symlink_metadata().is_ok());
     assert!(out.join("one.txt").is_file() && out.join("sub/two.txt").is_file());
     assert!(out.join("batch-summary.json").is_file());
     drop(live);
+}
+
+#[test]
+fn outputs_stay_in_the_folder_and_off_the_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = speech_fixture();
+    // An item named after the summary would be overwritten by it: refused for every shard's name.
+    for name in ["batch-summary", "batch-summary-0-of-4"] {
+        let m = write(
+            dir.path(),
+            "s.csv",
+            &format!("audio,output,formats\n{},{name},json\n", a.display()),
+        );
+        let manifest = Manifest::read(&m, &[TXT]).unwrap();
+        let e = batch::plan(&manifest, &dir.path().join("o"), Shard::ALL).unwrap_err();
+        assert!(e.to_string().contains("summary"), "{e}");
+    }
+    // Its text output is no summary, and other names only look alike.
+    assert!(!Summary::is_file_name("batch-summary.txt"));
+    assert!(!Summary::is_file_name("batch-summary-1-of-.json"));
+    assert!(Summary::is_file_name("batch-summary.json"));
+    assert!(Summary::is_file_name("batch-summary-3-of-12.json"));
+    assert!(!Summary::is_file_name("batch-summary-x.json"));
+    assert!(!Summary::is_file_name("sub/batch-summary.json"));
+
+    // A folder inside the output folder that is a link to elsewhere: the item fails, nothing is
+    // written there.
+    let out = dir.path().join("out");
+    let elsewhere = dir.path().join("elsewhere");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    std::os::unix::fs::symlink(&elsewhere, out.join("sub")).unwrap();
+    // An output that is a link counts as not done, and is replaced by a file, not written through.
+    let target = dir.path().join("target.txt");
+    std::fs::write(&target, "not an animation").unwrap();
+    std::os::unix::fs::symlink(&target, out.join("linked.txt")).unwrap();
+    let m = write(
+        dir.path(),
+        "m.csv",
+        &format!(
+            "audio,output\n{a},sub/escape\n{a},linked\n",
+            a = a.display()
+        ),
+    );
+    let manifest = Manifest::read(&m, &[TXT]).unwrap();
+    let plan = batch::plan(&manifest, &out, Shard::ALL).unwrap();
+    assert!(!plan.items[1].is_done(), "a link is not a finished output");
+    let (summary, outcomes) = batch::run(&plan, &options(), &engines, &|_| {}).unwrap();
+    match &outcomes[0] {
+        Outcome::Failed { reason } => {
+            assert!(reason.contains("outside the output folder"), "{reason}")
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(std::fs::read_dir(&elsewhere).unwrap().count(), 0);
+    assert!(matches!(outcomes[1], Outcome::Done { .. }));
+    assert_eq!(
+        std::fs::read_to_string(&target).unwrap(),
+        "not an animation"
+    );
+    let linked = out.join("linked.txt");
+    assert!(linked.symlink_metadata().unwrap().is_file());
+    assert_eq!(summary.failed.len(), 1);
+}
+
+#[test]
+fn a_clip_cut_short_is_made_with_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let cut = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/audio/truncated.wav");
+    let m = write(
+        dir.path(),
+        "m.csv",
+        &format!("audio,output\n{},cut\n", cut.display()),
+    );
+    let manifest = Manifest::read(&m, &[TXT]).unwrap();
+    let plan = batch::plan(&manifest, &dir.path().join("out"), Shard::ALL).unwrap();
+    let (summary, _) = batch::run(&plan, &options(), &engines, &|_| {}).unwrap();
+    assert_eq!(summary.done, 1);
+    assert_eq!(summary.warnings.len(), 1);
+    assert!(
+        summary.warnings[0].reason.contains("cut short"),
+        "{:?}",
+        summary.warnings
+    );
+    // A clip over the run's limit fails, and says which limit.
+    let short = RunOptions {
+        max_clip_s: 1.0,
+        ..options()
+    };
+    let m = write(
+        dir.path(),
+        "long.csv",
+        &format!("audio,output\n{},long\n", speech_fixture().display()),
+    );
+    let manifest = Manifest::read(&m, &[TXT]).unwrap();
+    let plan = batch::plan(&manifest, &dir.path().join("out2"), Shard::ALL).unwrap();
+    let (summary, _) = batch::run(&plan, &short, &engines, &|_| {}).unwrap();
+    assert!(
+        summary.failed[0].reason.contains("limit of 1 s"),
+        "{:?}",
+        summary.failed
+    );
 }

@@ -7,8 +7,12 @@
 //!   Columns may come in any order when read; all 174 must be present, once.
 //! - **JSON** (`.json`): `{"fps": 60, "controls": [...174 keys...], "frames": [[...174 values...], ...]}`.
 //!
-//! Readers reject wrong column counts, non-numbers and NaN/inf, naming the line and column of the first
-//! problem (for JSON, the frame and value index when the text itself is well-formed).
+//! Readers reject wrong column counts, non-numbers, NaN/inf and frame rates above [`MAX_FPS`], naming
+//! the line and column of the first problem (for JSON, the frame and value index when the text itself
+//! is well-formed). Writers refuse an animation holding a NaN or infinite value.
+//!
+//! Every file is written through a [`TempOutput`] beside it and renamed over it when complete; the
+//! first write into a folder removes the temporary files that killed writers left there.
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -17,8 +21,12 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::animation::{Animation, FPS, Frame};
+use crate::animation::{Animation, FPS, Frame, NonFiniteValue};
 use crate::rig::{CONTROL_COUNT, Rig};
+
+/// Highest frame rate a file may have: a CSV's time column written at a higher rate would round to
+/// repeated times (it has 6 decimals), and nothing animates a face faster.
+pub const MAX_FPS: u32 = 1000;
 
 /// An animation file format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -68,6 +76,8 @@ pub enum FormatError {
         #[source]
         source: std::io::Error,
     },
+    #[error(transparent)]
+    NonFinite(#[from] NonFiniteValue),
 }
 
 impl Format {
@@ -169,11 +179,14 @@ fn json_string(anim: &Animation) -> String {
 
 /// Write an animation to `path` in `format`, atomically: the data goes to a temporary file in the same
 /// directory, which is renamed over `path` only when complete, so a failure leaves no partial file.
+/// A NaN or infinite value is refused, and nothing is written.
 pub fn write_file(anim: &Animation, path: &Path, format: Format) -> Result<(), FormatError> {
+    anim.check_finite()?;
     write_atomically(path, to_string(anim, format).as_bytes())
 }
 
-/// Name prefix of the temporary files of [`write_atomically`].
+/// Name prefix of the temporary files of [`write_atomically`]; [`remove_stale_temp_files`] takes
+/// the leftovers of every `<TEMP_PREFIX>*.tmp`.
 pub const TEMP_PREFIX: &str = ".emoface-";
 
 /// Write bytes to `path` through a temporary file in the same directory and a rename.
@@ -181,43 +194,159 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
     write_atomically_with_prefix(path, bytes, TEMP_PREFIX)
 }
 
-/// [`write_atomically`] with a temporary file named `<temp_prefix>XXXXXX.tmp`, so that a caller can
-/// tell its own leftovers (after a kill) from other processes' files.
+/// [`write_atomically`] with a temporary file named `<temp_prefix>XXXXXX.tmp`; the prefix should
+/// start with [`TEMP_PREFIX`], so that the file is cleaned up after a kill.
 pub fn write_atomically_with_prefix(
     path: &Path,
     bytes: &[u8],
     temp_prefix: &str,
 ) -> Result<(), FormatError> {
-    // tempfile's errors repeat the temporary file's path; report the bare OS error against the path the
-    // user named.
-    let err = |e: std::io::Error| FormatError::Write {
+    let err = |source: std::io::Error| FormatError::Write {
         path: path.to_path_buf(),
-        source: bare_os_error(e),
+        source,
     };
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(temp_prefix)
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(err)?;
-    tmp.write_all(bytes).map_err(err)?;
-    // Temporary files are private (0600); an output file is an ordinary one.
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        tmp.as_file()
-            .set_permissions(std::fs::Permissions::from_mode(0o644))
-            .map_err(err)?;
-    }
-    tmp.as_file().sync_all().map_err(err)?;
-    tmp.persist(path).map_err(|e| err(e.error))?;
-    Ok(())
+    let mut tmp = TempOutput::beside(path, temp_prefix, ".tmp").map_err(err)?;
+    tmp.file().write_all(bytes).map_err(err)?;
+    tmp.persist(path).map_err(err)
 }
 
-/// A tempfile error without the temporary file's path, which tempfile appends to the OS message.
+/// A temporary file beside an output, renamed over it when complete.
+///
+/// It is made with the mode `open(2)` gives a new file (0666 less the umask), and this process
+/// holds a lock on it while it is open: a writer that is killed leaves an unlocked file, which
+/// [`remove_stale_temp_files`] tells from the file of a writer still at work.
+pub struct TempOutput {
+    file: tempfile::NamedTempFile,
+}
+
+impl TempOutput {
+    /// A temporary file `<prefix>XXXXXX<suffix>` in the folder of `path`.
+    pub fn beside(path: &Path, prefix: &str, suffix: &str) -> std::io::Result<Self> {
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        clean_once(dir);
+        loop {
+            let mut builder = tempfile::Builder::new();
+            builder.prefix(prefix).suffix(suffix);
+            #[cfg(unix)]
+            {
+                use std::os::unix::fs::PermissionsExt;
+                builder.permissions(std::fs::Permissions::from_mode(0o666));
+            }
+            let file = builder.tempfile_in(dir).map_err(bare_os_error)?;
+            // A file system without locks still gets the file written; cleaners then leave it be
+            // (they take only files they could lock).
+            let locked = fs4::FileExt::lock(file.as_file()).is_ok();
+            // A cleaner may have found the file unlocked and deleted it before the lock was taken.
+            if !locked || is_at_path(file.as_file(), file.path()) {
+                return Ok(Self { file });
+            }
+        }
+    }
+
+    /// Where it is.
+    pub fn path(&self) -> &Path {
+        self.file.path()
+    }
+
+    /// The open file, to write to.
+    pub fn file(&mut self) -> &mut std::fs::File {
+        self.file.as_file_mut()
+    }
+
+    /// The mode it was made with (`None` off Unix), for a writer that replaces the file at
+    /// [`TempOutput::path`] with its own.
+    pub fn mode(&self) -> Option<u32> {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            self.file
+                .as_file()
+                .metadata()
+                .ok()
+                .map(|m| m.permissions().mode() & 0o7777)
+        }
+        #[cfg(not(unix))]
+        None
+    }
+
+    /// Sync what was written and rename the file over `path`.
+    pub fn persist(self, path: &Path) -> std::io::Result<()> {
+        self.file.as_file().sync_all()?;
+        self.file
+            .persist(path)
+            .map_err(|e| bare_os_error(e.error))?;
+        Ok(())
+    }
+}
+
+/// Whether `file` is the file at `path` (and not one deleted and replaced, or gone).
+fn is_at_path(file: &std::fs::File, path: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        match (file.metadata(), std::fs::symlink_metadata(path)) {
+            (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+            _ => false,
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = file;
+        path.exists()
+    }
+}
+
+/// [`remove_stale_temp_files`] on `dir`, the first time this process writes there: every command
+/// that writes a file cleans its folder of killed runs' leftovers, at the cost of one listing.
+fn clean_once(dir: &Path) {
+    static CLEANED: std::sync::LazyLock<std::sync::Mutex<std::collections::HashSet<PathBuf>>> =
+        std::sync::LazyLock::new(Default::default);
+    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    // A poisoned lock only means a panic elsewhere while it was held; the list is still whole.
+    let mut cleaned = CLEANED.lock().unwrap_or_else(|p| p.into_inner());
+    if cleaned.insert(key) {
+        remove_stale_temp_files(dir);
+    }
+}
+
+/// Delete the temporary files (`<TEMP_PREFIX>*.tmp`) that writers killed while writing left in
+/// `dir`, keeping those of writers still at work (they hold a lock on theirs); returns how many
+/// went. Every write into a folder runs this once per process (a batch run on all its folders
+/// first, to count them), so a killed run leaves nothing behind once the next one writes there.
+pub fn remove_stale_temp_files(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(TEMP_PREFIX) && name.ends_with(".tmp")) {
+            continue;
+        }
+        let path = entry.path();
+        // Only plain files: a link or a folder of that name is not ours to touch.
+        if !std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_file()) {
+            continue;
+        }
+        let Ok(file) = std::fs::File::open(&path) else {
+            continue;
+        };
+        if fs4::FileExt::try_lock(&file).is_ok()
+            && is_at_path(&file, &path)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+/// A tempfile error without the temporary file's path, which tempfile appends to the OS message
+/// (messages name the path the user gave instead).
 fn bare_os_error(e: std::io::Error) -> std::io::Error {
     let message = e.to_string();
     match message.split_once(" at path ") {
@@ -389,7 +518,18 @@ fn parse_csv(text: &str, source_name: &str) -> Result<Animation, FormatError> {
         let time = parse_value(fields[0], source_name, line, 1)?;
         // The second frame's time tells the frame rate of files written at another rate.
         if frames.len() == 1 && time > 0.0 {
-            fps = (1.0 / time).round().max(1.0) as u32;
+            let rate = (1.0 / time).round().max(1.0);
+            if rate > MAX_FPS as f32 {
+                return Err(parse_error(
+                    source_name,
+                    line,
+                    1,
+                    format!(
+                        "a time of {time} s for the second frame is {rate} fps; at most {MAX_FPS} fps are read"
+                    ),
+                ));
+            }
+            fps = rate as u32;
         }
         frames.push(parse_row(&fields[1..], &columns, 2, source_name, line)?);
     }
@@ -409,8 +549,11 @@ fn parse_json(text: &str, source_name: &str) -> Result<Animation, FormatError> {
         source_name: source_name.into(),
         problem,
     };
-    if doc.fps == 0 {
-        return Err(invalid("fps must be positive".into()));
+    if !(1..=MAX_FPS).contains(&doc.fps) {
+        return Err(invalid(format!(
+            "fps must be from 1 to {MAX_FPS}, got {}",
+            doc.fps
+        )));
     }
     if doc.controls.len() != CONTROL_COUNT {
         return Err(invalid(format!(

@@ -116,19 +116,6 @@ pub fn write_file(
     preview: Preview,
     options: &PreviewOptions,
 ) -> Result<(), PreviewError> {
-    write_file_with_prefix(anim, speech, path, preview, options, formats::TEMP_PREFIX)
-}
-
-/// [`write_file`] with the temporary file's name starting with `temp_prefix` (batch runs name theirs,
-/// so that a later run can tell its dead predecessors' leftovers from a live run's files).
-pub fn write_file_with_prefix(
-    anim: &Animation,
-    speech: Option<&Speech>,
-    path: &Path,
-    preview: Preview,
-    options: &PreviewOptions,
-    temp_prefix: &str,
-) -> Result<(), PreviewError> {
     if anim.is_empty() {
         return Err(PreviewError::Empty);
     }
@@ -142,11 +129,11 @@ pub fn write_file_with_prefix(
                 speech,
                 path,
                 options.face_width.unwrap_or(720),
-                temp_prefix,
+                formats::TEMP_PREFIX,
             );
         }
     };
-    formats::write_atomically_with_prefix(path, &bytes, temp_prefix)?;
+    formats::write_atomically(path, &bytes)?;
     Ok(())
 }
 

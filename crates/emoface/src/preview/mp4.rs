@@ -13,7 +13,7 @@ use super::face;
 use super::{PreviewError, face_size, wav_bytes};
 use crate::animation::Animation;
 use crate::audio::Speech;
-use crate::formats::FormatError;
+use crate::formats::{FormatError, TempOutput};
 
 /// Fail with [`PreviewError::NoFfmpeg`] unless ffmpeg can be run: a caller can check before long work.
 pub fn check_ffmpeg() -> Result<(), PreviewError> {
@@ -54,24 +54,14 @@ pub fn write_mp4(
     let codec = video_codec()?;
     // Even sizes: yuv420p halves both dimensions for colour.
     let (w, h) = face_size(width + width % 2)?;
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let tmp = tempfile::Builder::new()
-        .prefix(temp_prefix)
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(|e| write_error(path, e))?;
+    let tmp = TempOutput::beside(path, temp_prefix, ".tmp").map_err(|e| write_error(path, e))?;
     let wav = match speech {
         Some(s) => {
-            let mut f = tempfile::Builder::new()
-                .prefix(temp_prefix)
-                .suffix(".wav.tmp")
-                .tempfile_in(dir)
+            let mut f = TempOutput::beside(path, temp_prefix, ".wav.tmp")
                 .map_err(|e| write_error(path, e))?;
-            f.write_all(&wav_bytes(s))
-                .and_then(|()| f.flush())
+            let file = f.file();
+            file.write_all(&wav_bytes(s))
+                .and_then(|()| file.flush())
                 .map_err(|e| write_error(path, e))?;
             Some(f)
         }
@@ -136,6 +126,6 @@ pub fn write_mp4(
             detail.lines().last().unwrap_or(detail).to_string()
         }));
     }
-    tmp.persist(path).map_err(|e| write_error(path, e.error))?;
+    tmp.persist(path).map_err(|e| write_error(path, e))?;
     Ok(())
 }
