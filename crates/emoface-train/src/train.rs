@@ -1024,7 +1024,13 @@ impl<'a> Run<'a> {
             path: out.to_path_buf(),
             source,
         })?;
-        remove_leftovers(out);
+        emoface::formats::remove_stale_temp_files(out);
+        // A new run saves its state before anything else, so that it can be resumed wherever it
+        // is killed (a folder with metrics or checkpoints but no state could be neither resumed
+        // nor restarted).
+        if resumed.is_none() {
+            write_state(&out.join(STATE_FILE), &meta, &trainer.params, &trainer.adam)?;
+        }
         let history = metrics::keep_until(&out.join(METRICS), meta.epochs_done)?;
         let o = &meta.options;
         let info = Started {
