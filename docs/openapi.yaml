@@ -11,9 +11,16 @@ info:
     describe the messages, so they are listed there.
 
     The engine is the weights-free one (`acoustic`) unless the server was started with `--model M`
-    (`neural`: the EmoFace network; `/version` says which). Limits (all `emoface serve` flags): body
-    size (413), clip length (413 for a clip, an error message for a stream), concurrent jobs and live
-    sessions (503), request timeout (408) and the idle timeout of a live session.
+    (`neural`: the EmoFace network; `/version` says which). Limits (all `emoface serve` flags), each
+    answered with the JSON error body: a request head must arrive within the header timeout (408) and
+    hold at most 16 KiB (431; a request line of at most 8 KiB, 414; at most 64 header fields, 431);
+    open connections (503 past `--max-connections`); body size (413 as soon as `Content-Length` says
+    so, before any `100 Continue`); clip length (413 once that much audio has been decoded; an error
+    message for a stream); concurrent jobs (a clip takes its slot before its body is read; 503 after
+    the queue timeout), the time its body has to arrive (408) and the request timeout (408; the work
+    stops, and its slot stays taken until it has); live sessions (503 past what the engine can compute
+    in real time on the server's cores, measured at start, or past `--max-sessions`); the idle timeout
+    of a live session (only audio counts). Each connection carries one request (`Connection: close`).
 paths:
   /health:
     get:
@@ -34,13 +41,15 @@ paths:
             application/json:
               schema:
                 type: object
-                required: [name, version, engine, fps, controls]
+                required: [name, version, engine, fps, controls, live_sessions, session_cost]
                 properties:
                   name: { type: string, example: emoface }
                   version: { type: string }
                   engine: { type: string, enum: [acoustic, neural], example: acoustic }
                   fps: { type: integer, example: 60 }
                   controls: { type: integer, example: 174 }
+                  live_sessions: { type: integer, description: Live sessions admitted at once, example: 64 }
+                  session_cost: { type: number, description: "Cores one real-time session keeps busy, as measured at start (0: not measured)", example: 0.004 }
   /v1/animate:
     post:
       summary: Animate a whole clip
@@ -65,6 +74,10 @@ paths:
       responses:
         "200":
           description: The animation
+          headers:
+            Emoface-Warning:
+              description: Set when the file holds less audio than its header declares (it was probably cut short)
+              schema: { type: string }
           content:
             application/json:
               schema:
@@ -77,9 +90,12 @@ paths:
             text/csv: { schema: { type: string }, example: "time,CTRL_C_eye-translateX,..." }
             text/plain: { schema: { type: string }, example: "0.000000,0.000000,..." }
         "400": { $ref: "#/components/responses/Error" }
+        "405": { $ref: "#/components/responses/Error" }
         "408": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
+        "414": { $ref: "#/components/responses/Error" }
         "422": { $ref: "#/components/responses/Error" }
+        "431": { $ref: "#/components/responses/Error" }
         "503": { $ref: "#/components/responses/Error" }
   /v1/stream:
     get:
@@ -96,7 +112,11 @@ paths:
           next frame; `{"type":"end"}` flushes the remaining frames.
         - Server text messages: `{"type":"frames","first":N,"frames":[[174 numbers],...]}` as frames become
           final; after `end`, `{"type":"end","frames":T}`; on a problem `{"type":"error","error":"..."}`
-          and the close. A session idle for the idle timeout is closed.
+          and the close. A session that sends no audio for the idle timeout is closed (pings, empty
+          messages and controls do not count). A message holds at most 1 MiB.
+        - Every session ends with a close handshake: the server sends its close frame after its last
+          message and reads on until the client's close (5 s at most), so that messages still in
+          flight from the client do not reset the connection under the last frames.
         With the weights-free engine and 16 kHz audio the frames equal those of POST /v1/animate on the
         same audio and settings; other rates use a shorter resampling filter than whole files do, and
         the neural engine runs on windows (see the README for both distances).

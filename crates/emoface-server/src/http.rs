@@ -1,15 +1,18 @@
 //! The HTTP endpoints: health, version and whole-clip animation.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use axum::Json;
-use axum::body::Bytes;
+use axum::body::{Body, Bytes};
 use axum::extract::{Query, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use emoface::audio::{AudioError, DecodeLimits};
 use emoface::formats::{self, Format};
 use emoface::post::PostSettings;
 use emoface::{EmotionLevel, EmotionTrack};
+use http_body_util::BodyExt;
 use serde::Deserialize;
 use serde_json::json;
 
@@ -51,6 +54,8 @@ pub(crate) async fn version(State(state): State<Arc<AppState>>) -> Json<serde_js
         "engine": state.engine.name(),
         "fps": emoface::FPS,
         "controls": emoface::CONTROL_COUNT,
+        "live_sessions": state.capacity.sessions,
+        "session_cost": state.capacity.session_cost,
     }))
 }
 
@@ -139,55 +144,143 @@ fn format_of(name: Option<&str>) -> Result<(Format, &'static str), ApiError> {
     }
 }
 
+/// Every error answer carries `{"error": message}`: those the handlers make already do; this gives
+/// the others (a wrong method, the request timeout, a rejected upgrade) theirs.
+pub(crate) async fn json_errors(response: Response) -> Response {
+    let status = response.status();
+    let is_json = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|t| t.as_bytes().starts_with(b"application/json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_json {
+        return response;
+    }
+    let message = match status {
+        StatusCode::METHOD_NOT_ALLOWED => {
+            "this endpoint does not take that method (POST /v1/animate, GET for the others)".into()
+        }
+        StatusCode::REQUEST_TIMEOUT => "the request took longer than the time limit".into(),
+        other => other
+            .canonical_reason()
+            .unwrap_or("the request failed")
+            .to_lowercase(),
+    };
+    let mut json = ApiError::new(status, message).into_response();
+    // Keep what the answer said besides its body (Allow on a 405, for one).
+    for (name, value) in response.headers() {
+        if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {
+            json.headers_mut().insert(name.clone(), value.clone());
+        }
+    }
+    json
+}
+
+/// The body size a request declares, refused at once when it is over the limit: before any job
+/// slot is taken, and before hyper would send `100 Continue`.
+fn declared_length(headers: &HeaderMap, limit: usize) -> Result<Option<u64>, ApiError> {
+    let Some(value) = headers.get(header::CONTENT_LENGTH) else {
+        return Ok(None);
+    };
+    let length = value
+        .to_str()
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .ok_or_else(|| ApiError::bad_request("Content-Length is not a number of bytes"))?;
+    if length > limit as u64 {
+        return Err(too_large(limit));
+    }
+    Ok(Some(length))
+}
+
+fn too_large(limit: usize) -> ApiError {
+    ApiError::new(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        format!("the request body is larger than the limit of {limit} bytes"),
+    )
+}
+
+/// Read a body of at most `limit` bytes.
+async fn read_body(body: Body, limit: usize) -> Result<Bytes, ApiError> {
+    let mut body = body;
+    let mut data = Vec::new();
+    while let Some(frame) = body.frame().await {
+        let frame = frame
+            .map_err(|e| ApiError::bad_request(format!("cannot read the request body: {e}")))?;
+        if let Ok(chunk) = frame.into_data() {
+            if data.len() + chunk.len() > limit {
+                return Err(too_large(limit));
+            }
+            data.extend_from_slice(&chunk);
+        }
+    }
+    Ok(Bytes::from(data))
+}
+
+/// Sets its flag when dropped: the request's future is dropped when the request times out or the
+/// client goes away, and the work it started stops at its next check.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
 /// `POST /v1/animate`: the body is an audio file (WAV, FLAC, MP3, Ogg Vorbis).
 pub(crate) async fn animate(
     State(state): State<Arc<AppState>>,
     query: Result<Query<AnimateQuery>, axum::extract::rejection::QueryRejection>,
-    body: Bytes,
+    headers: HeaderMap,
+    body: Body,
 ) -> Result<Response, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let emotion = emotion_track(q.emotion.as_deref(), q.timeline.as_deref(), q.transition)?;
     let (format, content_type) = format_of(q.format.as_deref())?;
     let post = post_settings(q.seed, q.smooth, q.blink, q.gaze);
-    if body.is_empty() {
-        return Err(ApiError::bad_request(
-            "the request body is empty: send an audio file",
-        ));
+    let limits = &state.limits;
+    let empty = || ApiError::bad_request("the request body is empty: send an audio file");
+    if declared_length(&headers, limits.max_body_bytes)? == Some(0) {
+        return Err(empty());
     }
-    let permit = tokio::time::timeout(state.limits.queue_timeout, state.jobs.acquire())
+    // The slot first, then the body: at most max_jobs bodies are held at once.
+    let permit = tokio::time::timeout(
+        limits.queue_timeout,
+        Arc::clone(&state.jobs).acquire_owned(),
+    )
+    .await
+    .map_err(|_| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the server is busy; try again later",
+        )
+    })?
+    .map_err(|_| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the server is shutting down",
+        )
+    })?;
+    let body = tokio::time::timeout(limits.body_timeout, read_body(body, limits.max_body_bytes))
         .await
         .map_err(|_| {
             ApiError::new(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "the server is busy; try again later",
-            )
-        })?
-        .map_err(|_| {
-            ApiError::new(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "the server is shutting down",
-            )
-        })?;
-    let worker = Arc::clone(&state);
-    let text = tokio::task::spawn_blocking(move || -> Result<String, ApiError> {
-        let speech = emoface::audio::decode(body.to_vec(), None)
-            .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
-        if speech.duration_s() > worker.limits.max_clip_s {
-            return Err(ApiError::new(
-                StatusCode::PAYLOAD_TOO_LARGE,
+                StatusCode::REQUEST_TIMEOUT,
                 format!(
-                    "the clip is {:.0} s long; the limit is {:.0} s",
-                    speech.duration_s(),
-                    worker.limits.max_clip_s
+                    "the request body did not arrive within {} s",
+                    limits.body_timeout.as_secs_f64()
                 ),
-            ));
-        }
-        let mut anim = worker
-            .engine
-            .animate(&speech, &emotion)
-            .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
-        emoface::post::apply(&mut anim, &post).map_err(|e| ApiError::bad_request(e.to_string()))?;
-        Ok(formats::to_string(&anim, format))
+            )
+        })??;
+    if body.is_empty() {
+        return Err(empty());
+    }
+    let cancel = Arc::new(AtomicBool::new(false));
+    let _cancel_on_drop = CancelOnDrop(Arc::clone(&cancel));
+    let worker = Arc::clone(&state);
+    let (text, warning) = tokio::task::spawn_blocking(move || {
+        // The slot is the work's: it is given back when the work stops, not when the request does.
+        let _permit = permit;
+        animate_clip(&worker, body, &emotion, &post, format, &cancel)
     })
     .await
     .map_err(|_| {
@@ -196,6 +289,55 @@ pub(crate) async fn animate(
             "the animation job failed",
         )
     })??;
-    drop(permit);
-    Ok(([(header::CONTENT_TYPE, content_type)], text).into_response())
+    let mut response = ([(header::CONTENT_TYPE, content_type)], text).into_response();
+    if let Some(value) = warning.and_then(|w| HeaderValue::from_str(&w).ok()) {
+        response.headers_mut().insert(WARNING_HEADER, value);
+    }
+    Ok(response)
+}
+
+/// Header of a response whose clip was cut short (it holds less than its header declares).
+pub const WARNING_HEADER: &str = "emoface-warning";
+
+/// Decode, animate, post-process and format a clip, stopping early once `cancel` is set.
+fn animate_clip(
+    state: &AppState,
+    body: Bytes,
+    emotion: &EmotionTrack,
+    post: &PostSettings,
+    format: Format,
+    cancel: &Arc<AtomicBool>,
+) -> Result<(String, Option<String>), ApiError> {
+    let cancelled = || ApiError::new(StatusCode::REQUEST_TIMEOUT, "the request was cancelled");
+    let limits = DecodeLimits {
+        max_s: state.limits.max_clip_s,
+        cancel: Some(Arc::clone(cancel)),
+    };
+    let speech = emoface::audio::decode_with(body, None, &limits).map_err(|e| match e {
+        AudioError::TooLong { limit_s, .. } => ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            format!("the clip is longer than the limit of {limit_s} s"),
+        ),
+        AudioError::Cancelled { .. } => cancelled(),
+        other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, other.to_string()),
+    })?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(cancelled());
+    }
+    let mut anim = state
+        .engine
+        .animate(&speech, emotion)
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(cancelled());
+    }
+    emoface::post::apply(&mut anim, post).map_err(|e| ApiError::bad_request(e.to_string()))?;
+    anim.check_finite().map_err(|e| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("internal error: {e}"),
+        )
+    })?;
+    let warning = speech.truncation().map(|t| t.to_string());
+    Ok((formats::to_string(&anim, format), warning))
 }

@@ -2,12 +2,29 @@
 //! WebSocket `/v1/stream` turns live audio chunks into frames as soon as they are final. `GET /health`
 //! and `GET /version` answer monitors. The API is described in `docs/openapi.yaml`.
 //!
-//! Limits keep one client from starving the others: a maximum body size and clip length, a maximum
-//! number of concurrent jobs and live sessions (503 past it), a request timeout and an idle timeout on
-//! live sessions. Bad requests get a 4xx status with a JSON body `{"error": "..."}`; nothing a client
-//! sends can crash the server. `serve` shuts down gracefully on Ctrl-C or SIGTERM.
+//! Limits keep one client from starving the others, and every one bounds what a request may cost by
+//! what it declares and by what it holds:
+//! - a connection must send its request head within the header timeout, and no more than 16 KiB of
+//!   it (408, 431, 414 otherwise); connections past `max_connections` are refused (503);
+//! - a body whose `Content-Length` is over the limit is refused before any of it is read (413, and
+//!   no `100 Continue`); a clip takes its job slot before its body is read, so at most `max_jobs`
+//!   bodies are held, each of at most `max_body_bytes`, and must arrive within the body timeout;
+//! - decoding stops as soon as the clip is longer than `max_clip_s` (413), before the excess is
+//!   resampled; a request that times out (408) cancels its work, and its slot stays taken until the
+//!   work has stopped;
+//! - live sessions are admitted by what the engine can compute: a real-time session's share of
+//!   the cores is measured when the router is made ([`Capacity`]), and at most as many sessions as
+//!   fit in three quarters of the cores are admitted (503 past it), never more than
+//!   `max_sessions`. Only audio counts as activity: a session that sends no audio for the idle
+//!   timeout is closed. Every session ends with a close handshake after its last frames.
+//!
+//! Every error is a JSON body `{"error": "..."}`; nothing a client sends can crash the server, and
+//! nothing it sends makes it write a NaN. Each connection carries one request (`Connection: close`):
+//! the server reads every request head itself, so that every limit above answers in JSON.
+//! `serve` shuts down gracefully on Ctrl-C or SIGTERM.
 
 pub mod client;
+mod conn;
 mod http;
 mod live;
 
@@ -16,7 +33,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::Router;
-use axum::extract::DefaultBodyLimit;
 use axum::routing::{get, post};
 use emoface::engine::{AcousticEngine, Engine};
 use tokio::net::TcpListener;
@@ -30,13 +46,21 @@ pub struct Limits {
     pub max_body_bytes: usize,
     /// Longest clip, in seconds of audio.
     pub max_clip_s: f64,
-    /// Clips animated at once; more wait for a slot up to `queue_timeout`, then get 503.
+    /// Clips animated at once (each holds its body while it waits for it and while it is
+    /// animated); more wait for a slot up to `queue_timeout`, then get 503.
     pub max_jobs: usize,
-    /// Live WebSocket sessions at once; more get 503.
+    /// Live WebSocket sessions at once, at most; the engine's [`Capacity`] may admit fewer. More
+    /// get 503.
     pub max_sessions: usize,
+    /// Open connections at once; more are answered 503 and closed.
+    pub max_connections: usize,
     /// Time limit of one HTTP request.
     pub request_timeout: Duration,
-    /// A live session that receives nothing for this long is closed.
+    /// Time a connection has to send its request head.
+    pub header_timeout: Duration,
+    /// Time an admitted clip's body has to arrive.
+    pub body_timeout: Duration,
+    /// A live session that sends no audio for this long is closed.
     pub idle_timeout: Duration,
     /// How long a clip may wait for a job slot.
     pub queue_timeout: Duration,
@@ -49,9 +73,105 @@ impl Default for Limits {
             max_clip_s: 600.0,
             max_jobs: std::thread::available_parallelism().map_or(2, |n| n.get() * 2),
             max_sessions: 64,
+            max_connections: 1024,
             request_timeout: Duration::from_secs(120),
+            header_timeout: Duration::from_secs(10),
+            body_timeout: Duration::from_secs(60),
             idle_timeout: Duration::from_secs(30),
             queue_timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// A limit that cannot be used, named as the field of [`Limits`].
+#[derive(Debug, thiserror::Error)]
+#[error("{setting} {problem}")]
+pub struct LimitsError {
+    pub setting: &'static str,
+    pub problem: String,
+}
+
+/// Longest clip a server may be set to take: a day of audio (5.5 GB at 16 kHz).
+pub const MAX_CLIP_S_LIMIT: f64 = 86_400.0;
+
+impl Limits {
+    /// Check that every limit can be used: counts of at least 1, finite positive clip lengths,
+    /// timeouts from 1 ms to a day.
+    pub fn validate(&self) -> Result<(), LimitsError> {
+        let bad = |setting, problem: String| Err(LimitsError { setting, problem });
+        for (setting, n) in [
+            ("max_body_bytes", self.max_body_bytes),
+            ("max_jobs", self.max_jobs),
+            ("max_sessions", self.max_sessions),
+            ("max_connections", self.max_connections),
+        ] {
+            if n == 0 {
+                return bad(setting, "must be at least 1".into());
+            }
+        }
+        if !(self.max_clip_s > 0.0 && self.max_clip_s <= MAX_CLIP_S_LIMIT) {
+            return bad(
+                "max_clip_s",
+                format!(
+                    "must be a number of seconds above 0 and at most {MAX_CLIP_S_LIMIT}, got {}",
+                    self.max_clip_s
+                ),
+            );
+        }
+        let day = Duration::from_secs(86_400);
+        for (setting, d) in [
+            ("request_timeout", self.request_timeout),
+            ("header_timeout", self.header_timeout),
+            ("body_timeout", self.body_timeout),
+            ("idle_timeout", self.idle_timeout),
+            ("queue_timeout", self.queue_timeout),
+        ] {
+            if d < Duration::from_millis(1) || d > day {
+                return bad(
+                    setting,
+                    format!("must be from 1 ms to a day, got {} s", d.as_secs_f64()),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How many live sessions the engine can keep in real time on this machine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Capacity {
+    /// Cores one real-time session keeps busy (CPU seconds per second of audio), as measured.
+    pub session_cost: f64,
+    /// Sessions admitted at once: those that fit in three quarters of the cores, at least 1 and at
+    /// most [`Limits::max_sessions`].
+    pub sessions: usize,
+}
+
+/// Share of the cores that live sessions may take; the rest is left for the clips and for bursts.
+const LIVE_SHARE: f64 = 0.75;
+
+impl Capacity {
+    /// Measure `engine`'s live stream on a few seconds of synthetic speech-band audio (the least CPU
+    /// time of two runs, so that a moment of contention does not halve the capacity).
+    pub fn measure(engine: &dyn Engine, max_sessions: usize) -> Capacity {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let session_cost = (0..2)
+            .filter_map(|_| live::stream_cost(engine))
+            .fold(f64::INFINITY, f64::min);
+        let fit = (cores as f64 * LIVE_SHARE / session_cost).floor();
+        // An engine that cannot stream, or a cost too small to measure, leaves max_sessions.
+        let sessions = if fit.is_finite() {
+            (fit as usize).clamp(1, max_sessions)
+        } else {
+            max_sessions
+        };
+        Capacity {
+            session_cost: if session_cost.is_finite() {
+                session_cost
+            } else {
+                0.0
+            },
+            sessions,
         }
     }
 }
@@ -60,14 +180,9 @@ impl Default for Limits {
 pub(crate) struct AppState {
     engine: Box<dyn Engine + Send + Sync>,
     limits: Limits,
-    jobs: Semaphore,
+    capacity: Capacity,
+    jobs: Arc<Semaphore>,
     sessions: Arc<Semaphore>,
-}
-
-impl AppState {
-    fn sessions_handle(&self) -> Arc<Semaphore> {
-        Arc::clone(&self.sessions)
-    }
 }
 
 /// A problem starting or running the service.
@@ -81,15 +196,29 @@ pub enum ServeError {
     },
     #[error("the server stopped: {0}")]
     Run(#[source] std::io::Error),
+    #[error("invalid limit: {0}")]
+    Limits(#[from] LimitsError),
 }
 
-/// The service's routes over an engine.
+/// The service's routes over an engine, with the live capacity measured here. Served with
+/// [`serve_listener`] (or [`serve`]), every limit holds; another server loses the header limits
+/// and the JSON bodies of errors found while reading request heads.
 pub fn router(engine: Box<dyn Engine + Send + Sync>, limits: Limits) -> Router {
+    let capacity = Capacity::measure(engine.as_ref(), limits.max_sessions);
+    router_with(engine, limits, capacity)
+}
+
+fn router_with(
+    engine: Box<dyn Engine + Send + Sync>,
+    limits: Limits,
+    capacity: Capacity,
+) -> Router {
     let state = Arc::new(AppState {
-        jobs: Semaphore::new(limits.max_jobs),
-        sessions: Arc::new(Semaphore::new(limits.max_sessions)),
+        jobs: Arc::new(Semaphore::new(limits.max_jobs)),
+        sessions: Arc::new(Semaphore::new(capacity.sessions)),
         engine,
         limits: limits.clone(),
+        capacity,
     });
     Router::new()
         .route("/health", get(http::health))
@@ -97,11 +226,11 @@ pub fn router(engine: Box<dyn Engine + Send + Sync>, limits: Limits) -> Router {
         .route("/v1/animate", post(http::animate))
         .route("/v1/stream", get(live::upgrade))
         .fallback(http::not_found)
-        .layer(DefaultBodyLimit::max(limits.max_body_bytes))
         .layer(TimeoutLayer::with_status_code(
             axum::http::StatusCode::REQUEST_TIMEOUT,
             limits.request_timeout,
         ))
+        .layer(axum::middleware::map_response(http::json_errors))
         .with_state(state)
 }
 
@@ -111,22 +240,36 @@ pub fn default_engine() -> Box<dyn Engine + Send + Sync> {
 }
 
 /// Bind `addr` and serve until Ctrl-C or SIGTERM; `ready` is called with the bound address (useful
-/// with port 0).
+/// with port 0) and the live capacity.
 pub async fn serve(
     addr: SocketAddr,
     engine: Box<dyn Engine + Send + Sync>,
     limits: Limits,
-    ready: impl FnOnce(SocketAddr),
+    ready: impl FnOnce(SocketAddr, Capacity),
 ) -> Result<(), ServeError> {
+    limits.validate()?;
     let listener = TcpListener::bind(addr)
         .await
         .map_err(|source| ServeError::Bind { addr, source })?;
     let local = listener.local_addr().map_err(ServeError::Run)?;
-    ready(local);
-    axum::serve(listener, router(engine, limits))
-        .with_graceful_shutdown(shutdown_signal())
-        .await
-        .map_err(ServeError::Run)
+    let capacity = Capacity::measure(engine.as_ref(), limits.max_sessions);
+    ready(local, capacity);
+    let app = router_with(engine, limits.clone(), capacity);
+    conn::serve(listener, app, limits, shutdown_signal()).await;
+    Ok(())
+}
+
+/// Serve on a bound listener until `shutdown` completes, with every limit of [`Limits`].
+pub async fn serve_listener(
+    listener: TcpListener,
+    engine: Box<dyn Engine + Send + Sync>,
+    limits: Limits,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), ServeError> {
+    limits.validate()?;
+    let app = router(engine, limits.clone());
+    conn::serve(listener, app, limits, shutdown).await;
+    Ok(())
 }
 
 async fn shutdown_signal() {

@@ -9,10 +9,16 @@
 //!   fades to a new emotion from the next frame, `{"type": "end"}` flushes the last frames.
 //! - The server sends `{"type": "frames", "first": N, "frames": [[174 values], ...]}` and, after `end`,
 //!   `{"type": "end", "frames": T}`. A problem is `{"type": "error", "error": "..."}`, then the close.
+//! - Only audio is activity: pings, empty messages and controls do not keep a session open past the
+//!   idle timeout. A message may hold at most [`MAX_MESSAGE_BYTES`].
+//! - The server ends every session with a close handshake: it sends its close frame after the last
+//!   message and reads on (discarding) until the client's close, so that nothing the client still
+//!   sends makes the connection reset under the last frames.
 
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
-use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::extract::{Query, State};
 use axum::http::StatusCode;
 use axum::response::Response;
@@ -23,6 +29,18 @@ use serde_json::json;
 
 use crate::AppState;
 use crate::http::{ApiError, emotion_track, post_settings};
+
+/// Largest WebSocket message: 1 MiB is 5 s of 48 kHz f32 audio, far more than a chunk needs.
+pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
+
+/// How long the server waits for the client's close frame after sending its own.
+const CLOSE_WAIT: Duration = Duration::from_secs(5);
+
+/// Emotion changes a session may make: a few, plus ten per second of audio, so that a client cannot
+/// grow a session's emotion track without bound.
+fn max_emotion_changes(seconds: f64) -> usize {
+    16 + (seconds * 10.0) as usize
+}
 
 /// Query of `GET /v1/stream`.
 #[derive(Debug, Default, Deserialize)]
@@ -78,12 +96,20 @@ pub(crate) async fn upgrade(
     let resampler = emoface::audio::StreamResampler::new(rate)
         .map_err(|e| ApiError::bad_request(e.to_string()))?;
     let post = post_settings(q.seed, q.smooth, q.blink, q.gaze);
-    let permit = state.sessions_handle().try_acquire_owned().map_err(|_| {
-        ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "too many live sessions; try again later",
-        )
-    })?;
+    let permit = Arc::clone(&state.sessions)
+        .try_acquire_owned()
+        .map_err(|_| {
+            ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                format!(
+                    "all {} live sessions this server can compute in real time are taken; try again later",
+                    state.capacity.sessions
+                ),
+            )
+        })?;
+    let ws = ws
+        .max_message_size(MAX_MESSAGE_BYTES)
+        .max_frame_size(MAX_MESSAGE_BYTES);
     Ok(ws.on_upgrade(move |socket| async move {
         session(
             socket,
@@ -120,14 +146,39 @@ async fn session(
     audio: Audio,
 ) {
     let result = run_session(&mut socket, &state, emotion, &post, audio).await;
-    if let Err(message) = result {
-        let _ = send_json(&mut socket, json!({ "type": "error", "error": message })).await;
-    }
-    let _ = socket.send(Message::Close(None)).await;
+    let code = match result {
+        Ok(()) => close_code::NORMAL,
+        Err(message) => {
+            let _ = send_json(&mut socket, json!({ "type": "error", "error": message })).await;
+            close_code::POLICY
+        }
+    };
+    close(socket, code).await;
 }
 
-/// Decode little-endian PCM, keeping a partial sample for the next message.
-fn decode(encoding: Encoding, pending: &mut Vec<u8>, bytes: &[u8]) -> Result<Vec<f32>, String> {
+/// The close handshake: our close frame, then whatever the client still sends, read and dropped,
+/// until its close (or [`CLOSE_WAIT`]).
+async fn close(mut socket: WebSocket, code: u16) {
+    let frame = CloseFrame {
+        code,
+        reason: "".into(),
+    };
+    if socket.send(Message::Close(Some(frame))).await.is_err() {
+        return;
+    }
+    let drain = async {
+        while let Some(Ok(m)) = socket.recv().await {
+            if matches!(m, Message::Close(_)) {
+                break;
+            }
+        }
+    };
+    let _ = tokio::time::timeout(CLOSE_WAIT, drain).await;
+}
+
+/// Decode little-endian PCM, keeping a partial sample for the next message. (The stream checks
+/// that the samples are finite and in range.)
+fn decode(encoding: Encoding, pending: &mut Vec<u8>, bytes: &[u8]) -> Vec<f32> {
     pending.extend_from_slice(bytes);
     let width = match encoding {
         Encoding::S16 => 2,
@@ -142,12 +193,7 @@ fn decode(encoding: Encoding, pending: &mut Vec<u8>, bytes: &[u8]) -> Result<Vec
         })
         .collect();
     pending.drain(..whole);
-    if let Some(i) = samples.iter().position(|s| !s.is_finite()) {
-        return Err(format!(
-            "sample {i} of the last chunk is not a finite number"
-        ));
-    }
-    Ok(samples)
+    samples
 }
 
 /// Engine work inside a session: the neural engine computes for tens of milliseconds a hop, so
@@ -183,25 +229,29 @@ async fn run_session(
         return Ok(());
     }
     let max_samples = (state.limits.max_clip_s * f64::from(rate)) as usize;
-    let (mut pending, mut received, mut sent) = (Vec::new(), 0usize, 0usize);
+    let (mut pending, mut received, mut sent, mut changes) = (Vec::new(), 0usize, 0usize, 0usize);
+    let idle = state.limits.idle_timeout;
+    let mut last_audio = Instant::now();
     loop {
-        let message = match tokio::time::timeout(state.limits.idle_timeout, socket.recv()).await {
+        let deadline = tokio::time::Instant::from_std(last_audio + idle);
+        let message = match tokio::time::timeout_at(deadline, socket.recv()).await {
             Err(_) => {
-                return Err(format!(
-                    "no message for {} s; closing",
-                    state.limits.idle_timeout.as_secs()
-                ));
+                return Err(format!("no audio for {} s; closing", idle.as_secs_f64()));
             }
             Ok(None) | Ok(Some(Err(_))) => return Ok(()),
             Ok(Some(Ok(m))) => m,
         };
         let frames = match message {
             Message::Binary(bytes) => {
-                let samples = decode(audio.encoding, &mut pending, &bytes)?;
+                let samples = decode(audio.encoding, &mut pending, &bytes);
+                if samples.is_empty() {
+                    continue;
+                }
+                last_audio = Instant::now();
                 received += samples.len();
                 if received > max_samples {
                     return Err(format!(
-                        "the stream is longer than the limit of {:.0} s",
+                        "the stream is longer than the limit of {} s",
                         state.limits.max_clip_s
                     ));
                 }
@@ -209,6 +259,12 @@ async fn run_session(
             }
             Message::Text(text) => match serde_json::from_str::<Control>(&text) {
                 Ok(Control::Emotion { emotion }) => {
+                    changes += 1;
+                    if changes > max_emotion_changes(received as f64 / f64::from(rate)) {
+                        return Err(
+                            "too many emotion changes for the audio sent so far".to_string()
+                        );
+                    }
                     let level = emotion.parse::<EmotionLevel>().map_err(|e| e.to_string())?;
                     live.change_emotion(level).map_err(|e| e.to_string())?;
                     continue;
@@ -216,7 +272,7 @@ async fn run_session(
                 Ok(Control::End) => {
                     let last = blocking(|| live.finish()).map_err(|e| e.to_string())?;
                     let n = last.len();
-                    if n > 0 && !send_json(socket, frames_message(sent, &last)).await {
+                    if n > 0 && !send_frames(socket, sent, &last).await? {
                         return Ok(());
                     }
                     send_json(socket, json!({ "type": "end", "frames": sent + n })).await;
@@ -229,10 +285,66 @@ async fn run_session(
         };
         if !frames.is_empty() {
             let n = frames.len();
-            if !send_json(socket, frames_message(sent, &frames)).await {
+            if !send_frames(socket, sent, &frames).await? {
                 return Ok(());
             }
             sent += n;
         }
     }
+}
+
+/// Send frames, checked: a NaN or infinite value ends the session with an error instead.
+async fn send_frames(
+    socket: &mut WebSocket,
+    first: usize,
+    frames: &[emoface::Frame],
+) -> Result<bool, String> {
+    emoface::animation::check_finite(frames, first).map_err(|e| format!("internal error: {e}"))?;
+    Ok(send_json(socket, frames_message(first, frames)).await)
+}
+
+/// CPU seconds the engine's live stream takes per second of audio, over a few seconds of
+/// synthetic speech-band audio in 20 ms chunks; `None` for an engine that cannot stream.
+pub(crate) fn stream_cost(engine: &dyn emoface::engine::Engine) -> Option<f64> {
+    const SECONDS: usize = 2;
+    let rate = emoface::audio::SAMPLE_RATE as usize;
+    // Harmonics of a 140 Hz voice, swelling and fading at a syllable rate, with a little noise: a
+    // signal the engines treat as speech throughout.
+    let mut noise = 0x9e37_79b9u32;
+    let samples: Vec<f32> = (0..SECONDS * rate)
+        .map(|i| {
+            let t = i as f32 / rate as f32;
+            let voice: f32 = (1..=8)
+                .map(|h| (std::f32::consts::TAU * 140.0 * h as f32 * t).sin() / h as f32)
+                .sum();
+            noise = noise.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            let hiss = (noise >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+            let envelope = 0.5 + 0.5 * (std::f32::consts::TAU * 4.0 * t).sin();
+            0.2 * envelope * voice + 0.01 * hiss
+        })
+        .collect();
+    let settings = emoface::post::PostSettings::default();
+    let mut live = LiveStream::new(engine, emoface::Emotion::Neutral.into(), &settings).ok()?;
+    let start = cpu_seconds()?;
+    for chunk in samples.chunks(rate / 50) {
+        live.push(chunk).ok()?;
+    }
+    live.finish().ok()?;
+    Some((cpu_seconds()? - start) / SECONDS as f64)
+}
+
+/// CPU time of this process, all threads, in seconds.
+fn cpu_seconds() -> Option<f64> {
+    #[cfg(unix)]
+    {
+        // SAFETY: getrusage writes the struct it is given and reads nothing else.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+            return None;
+        }
+        let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        Some(seconds(usage.ru_utime) + seconds(usage.ru_stime))
+    }
+    #[cfg(not(unix))]
+    None
 }

@@ -1,38 +1,21 @@
 //! The service on loopback: endpoints, the errors bad requests get, and live streams equal to the
 //! offline pipeline.
 
+mod common;
+
 use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
 
+use common::{Socket, connect, speech_bytes, start, start_with};
 use emoface::engine::{AcousticEngine, Engine};
 use emoface::post::{self, PostSettings};
 use emoface::stream::LiveStream;
 use emoface::{Emotion, EmotionTrack, Rig};
+use emoface_server::Limits;
 use emoface_server::client::{Reply, request};
-use emoface_server::{Limits, default_engine, router};
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message;
-
-fn speech_bytes() -> Vec<u8> {
-    std::fs::read(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../emoface/tests/fixtures/speech/speech_16k.wav"),
-    )
-    .unwrap()
-}
-
-/// Start the service on an ephemeral loopback port; it lives until the test's runtime ends.
-async fn start(limits: Limits) -> SocketAddr {
-    start_with(default_engine(), limits).await
-}
-
-async fn start_with(engine: Box<dyn Engine + Send + Sync>, limits: Limits) -> SocketAddr {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(async move { axum::serve(listener, router(engine, limits)).await });
-    addr
-}
 
 /// The neural engine on the tiny random-weight fixture model (emoface-neural's tests).
 fn neural_engine() -> emoface_neural::NeuralEngine {
@@ -189,7 +172,7 @@ async fn bad_requests_get_4xx_with_a_json_error() {
             "either",
         ),
         ("/v1/animate", vec![0u8; 2 << 20], 413, ""),
-        ("/v1/animate", speech_bytes(), 413, "limit is 2 s"),
+        ("/v1/animate", speech_bytes(), 413, "limit of 2 s"),
     ];
     for (path, body, status, needle) in cases {
         let r = call(addr, "POST", path, body).await;
@@ -200,16 +183,6 @@ async fn bad_requests_get_4xx_with_a_json_error() {
     }
     // The server is still up.
     assert_eq!(call(addr, "GET", "/health", vec![]).await.status, 200);
-}
-
-type Socket =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-async fn connect(addr: SocketAddr, query: &str) -> Socket {
-    let (socket, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?{query}"))
-        .await
-        .unwrap();
-    socket
 }
 
 async fn next_json(socket: &mut Socket) -> serde_json::Value {
