@@ -68,47 +68,91 @@ pub struct ServeArgs {
     addr: SocketAddr,
     /// Largest request body, in megabytes.
     #[arg(long, default_value_t = 64)]
-    max_body_mb: usize,
+    max_body_mb: u64,
     /// Longest clip or live session, in seconds of audio.
     #[arg(long, default_value_t = 600.0)]
     max_clip_s: f64,
     /// Clips animated at once (more wait, then get 503) [default: twice the cores].
     #[arg(long)]
     max_jobs: Option<usize>,
-    /// Live WebSocket sessions at once (more get 503).
+    /// Live WebSocket sessions at once, at most (more get 503); fewer are admitted when the engine
+    /// cannot compute that many in real time on this machine (measured at start).
     #[arg(long, default_value_t = 64)]
     max_sessions: usize,
+    /// Open connections at once (more get 503).
+    #[arg(long, default_value_t = 1024)]
+    max_connections: usize,
     /// Time limit of one HTTP request, in seconds.
     #[arg(long, default_value_t = 120)]
     request_timeout_s: u64,
-    /// A live session that sends nothing for this long is closed, in seconds.
+    /// Time a connection has to send its request head, in seconds.
+    #[arg(long, default_value_t = 10)]
+    header_timeout_s: u64,
+    /// Time an admitted clip's body has to arrive, in seconds.
+    #[arg(long, default_value_t = 60)]
+    body_timeout_s: u64,
+    /// A live session that sends no audio for this long is closed, in seconds.
     #[arg(long, default_value_t = 30)]
     idle_timeout_s: u64,
     #[command(flatten)]
     engine: StreamModelArgs,
 }
 
+/// Largest `--max-body-mb`.
+const MAX_BODY_MB: u64 = 4096;
+
 pub fn serve(args: ServeArgs) -> Result<()> {
     let defaults = Limits::default();
+    if !(1..=MAX_BODY_MB).contains(&args.max_body_mb) {
+        bail!(
+            "--max-body-mb must be from 1 to {MAX_BODY_MB}, got {}",
+            args.max_body_mb
+        );
+    }
     let limits = Limits {
-        max_body_bytes: args.max_body_mb << 20,
+        max_body_bytes: usize::try_from(args.max_body_mb << 20)?,
         max_clip_s: args.max_clip_s,
-        max_jobs: args.max_jobs.unwrap_or(defaults.max_jobs).max(1),
-        max_sessions: args.max_sessions.max(1),
+        max_jobs: args.max_jobs.unwrap_or(defaults.max_jobs),
+        max_sessions: args.max_sessions,
+        max_connections: args.max_connections,
         request_timeout: Duration::from_secs(args.request_timeout_s),
+        header_timeout: Duration::from_secs(args.header_timeout_s),
+        body_timeout: Duration::from_secs(args.body_timeout_s),
         idle_timeout: Duration::from_secs(args.idle_timeout_s),
         ..defaults
     };
+    // Named as the flags are.
+    limits.validate().map_err(|e| {
+        anyhow::anyhow!(
+            "--{} {}",
+            match e.setting {
+                "max_body_bytes" => "max-body-mb".to_string(),
+                s => s.replace('_', "-").replace("-timeout", "-timeout-s"),
+            },
+            e.problem
+        )
+    })?;
     let engine = args.engine.engine()?;
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
-    runtime.block_on(emoface_server::serve(args.addr, engine, limits, |addr| {
-        eprintln!("emoface listening on http://{addr} (POST /v1/animate, WebSocket /v1/stream; Ctrl-C stops)");
-    }))?;
+    runtime.block_on(emoface_server::serve(
+        args.addr,
+        engine,
+        limits,
+        |addr, capacity| {
+            eprintln!(
+                "emoface listening on http://{addr} (POST /v1/animate, WebSocket /v1/stream; Ctrl-C stops); \
+                 up to {} live sessions (one takes {:.1} % of a core)",
+                capacity.sessions,
+                capacity.session_cost * 100.0
+            );
+        },
+    ))?;
     Ok(())
 }
 
 /// Play a finished animation to a Live Link receiver at 60 fps.
 pub fn play(anim: &emoface::Animation, addr: SocketAddr, subject: &str) -> Result<()> {
+    anim.check_finite()?;
     let mut sender = LiveLinkSender::new(addr, subject)?;
     eprintln!(
         "playing {:.1} s to Live Link at {addr} as \"{subject}\"",
@@ -116,6 +160,15 @@ pub fn play(anim: &emoface::Animation, addr: SocketAddr, subject: &str) -> Resul
     );
     for frame in anim.frames() {
         sender.send_paced(frame)?;
+    }
+    Ok(())
+}
+
+/// Send frames to Live Link, refusing a NaN or infinite value before any of them goes.
+fn send_all(sender: &mut LiveLinkSender, frames: &[emoface::Frame]) -> Result<()> {
+    emoface::animation::check_finite(frames, sender.frames_sent() as usize)?;
+    for f in frames {
+        sender.send(f)?;
     }
     Ok(())
 }
@@ -142,6 +195,8 @@ pub struct LiveArgs {
     #[arg(long, default_value_t = 10)]
     chunk_ms: u64,
     #[command(flatten)]
+    clip: crate::outputs::ClipArgs,
+    #[command(flatten)]
     engine: StreamModelArgs,
     #[command(flatten)]
     post: PostArgs,
@@ -150,8 +205,11 @@ pub struct LiveArgs {
 pub fn live(args: LiveArgs) -> Result<()> {
     let emotion = EmotionTrack::constant(args.emotion.parse::<EmotionLevel>()?);
     let post = args.post.settings()?;
-    if args.chunk_ms == 0 {
-        bail!("--chunk-ms must be at least 1");
+    if !(1..=1000).contains(&args.chunk_ms) {
+        bail!(
+            "--chunk-ms must be from 1 to 1000 milliseconds, got {}",
+            args.chunk_ms
+        );
     }
     let engine = args.engine.engine()?;
     let mut sender = LiveLinkSender::new(args.live_link, &args.subject)?;
@@ -193,12 +251,10 @@ pub fn live(args: LiveArgs) -> Result<()> {
                 .chunks_exact(2)
                 .map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0)
                 .collect();
-            for f in live.push(&samples)? {
-                sender.send(&f)?;
-            }
+            send_all(&mut sender, &live.push(&samples)?)?;
         }
     } else {
-        let speech = emoface::audio::load(&args.audio)?;
+        let speech = args.clip.load(&args.audio)?;
         let start = Instant::now();
         for (i, c) in speech.samples().chunks(chunk).enumerate() {
             // Feed the file as a microphone would: each chunk once its audio has "happened".
@@ -206,14 +262,10 @@ pub fn live(args: LiveArgs) -> Result<()> {
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
-            for f in live.push(c)? {
-                sender.send(&f)?;
-            }
+            send_all(&mut sender, &live.push(c)?)?;
         }
     }
-    for f in live.finish()? {
-        sender.send(&f)?;
-    }
+    send_all(&mut sender, &live.finish()?)?;
     eprintln!("sent {} frames", sender.frames_sent());
     Ok(())
 }

@@ -154,6 +154,8 @@ struct AnimateArgs {
     #[arg(long, default_value = "emoface", value_name = "NAME")]
     live_link_subject: String,
     #[command(flatten)]
+    clip: outputs::ClipArgs,
+    #[command(flatten)]
     model: model::ModelArgs,
     #[command(flatten)]
     post: PostArgs,
@@ -241,7 +243,7 @@ fn animate(args: AnimateArgs) -> Result<()> {
             mouth_gain: args.mouth_gain,
         })?),
     };
-    let speech = emoface::audio::load(&args.audio)?;
+    let speech = args.clip.load(&args.audio)?;
 
     let bar = (speech.duration_s() >= PROGRESS_MIN_S).then(|| {
         let bar = ProgressBar::new(speech.frame_count() as u64);

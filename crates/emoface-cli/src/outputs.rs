@@ -11,13 +11,62 @@ use emoface::Animation;
 use emoface::audio::Speech;
 use emoface::batch::{self, EngineSource, Manifest, RunOptions, Shard, Summary};
 use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
-use emoface::exports::{self, Export};
+use emoface::exports::Export;
 use emoface::formats::{self, Format};
 use emoface::output::Output;
 use emoface::preview::{self, Preview, PreviewOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::post_args::PostArgs;
+
+/// How long a clip may be: reading stops there, with an error, before the rest is decoded.
+#[derive(Args)]
+pub struct ClipArgs {
+    /// Longest clip accepted, in seconds; longer audio is refused as soon as that much has been
+    /// decoded (an hour of animation takes about 1 GB while it is made).
+    #[arg(long, default_value_t = emoface::audio::DEFAULT_MAX_CLIP_S, value_name = "SECONDS")]
+    pub max_clip_s: f64,
+}
+
+/// Largest `--max-clip-s`: a day of audio.
+const MAX_CLIP_S: f64 = 86_400.0;
+
+impl ClipArgs {
+    /// `--max-clip-s`, checked.
+    pub fn limits(&self) -> Result<emoface::audio::DecodeLimits> {
+        if !(self.max_clip_s > 0.0 && self.max_clip_s <= MAX_CLIP_S) {
+            bail!(
+                "--max-clip-s must be a number of seconds above 0 and at most {MAX_CLIP_S}, got {}",
+                self.max_clip_s
+            );
+        }
+        Ok(emoface::audio::DecodeLimits::max_s(self.max_clip_s))
+    }
+
+    /// Read a clip within `--max-clip-s`, warning on standard error when it was cut short.
+    pub fn load(&self, path: &Path) -> Result<Speech> {
+        load_warning(path, &self.limits()?)
+    }
+}
+
+/// Read a clip, warning on standard error when it holds less than its header declares.
+pub fn load_warning(path: &Path, limits: &emoface::audio::DecodeLimits) -> Result<Speech> {
+    let speech = emoface::audio::load_with(path, limits)?;
+    if let Some(t) = speech.truncation() {
+        eprintln!("warning: {}: {t}", path.display());
+    }
+    Ok(speech)
+}
+
+/// `--width` of a preview, checked before any work.
+fn check_width(width: Option<u32>) -> Result<()> {
+    match width {
+        Some(w) if !(8..=4096).contains(&w) => {
+            bail!("--width must be from 8 to 4096 pixels, got {w}")
+        }
+        _ => Ok(()),
+    }
+}
 
 /// The output `-o` asks for (`-` is the reference format on standard output), checked before any work
 /// so that a bad name, or an MP4 without ffmpeg, fails fast.
@@ -40,6 +89,7 @@ pub fn write_output(
     kind: Output,
 ) -> Result<()> {
     if path == Path::new("-") {
+        anim.check_finite()?;
         let format = match kind {
             Output::Animation(f) => f,
             _ => Format::Reference,
@@ -75,7 +125,7 @@ pub fn export(args: ExportArgs) -> Result<()> {
         None => Export::from_path(&args.output)?,
     };
     let anim = formats::read_file(&args.input)?;
-    exports::write_file(&anim, &args.output, export)?;
+    Output::Export(export).write(&anim, None, &args.output, &PreviewOptions::default())?;
     Ok(())
 }
 
@@ -97,6 +147,7 @@ pub struct PreviewArgs {
 /// `emoface preview IN [--audio A] -o OUT`.
 pub fn preview(args: PreviewArgs) -> Result<()> {
     let kind = Preview::from_path(&args.output)?;
+    check_width(args.width)?;
     if kind == Preview::FaceMp4 {
         preview::mp4::check_ffmpeg()?;
     }
@@ -104,7 +155,7 @@ pub fn preview(args: PreviewArgs) -> Result<()> {
     let speech = args
         .audio
         .as_deref()
-        .map(emoface::audio::load)
+        .map(|path| load_warning(path, &emoface::audio::DecodeLimits::default()))
         .transpose()?;
     if let Some(s) = &speech {
         let gap = s.duration_s() - anim.duration_s();
@@ -119,7 +170,7 @@ pub fn preview(args: PreviewArgs) -> Result<()> {
     let options = PreviewOptions {
         face_width: args.width,
     };
-    preview::write_file(&anim, speech.as_ref(), &args.output, kind, &options)?;
+    Output::Preview(kind).write(&anim, speech.as_ref(), &args.output, &options)?;
     Ok(())
 }
 
@@ -148,6 +199,8 @@ pub struct BatchArgs {
     #[arg(long, default_value = "cpu", value_name = "DEVICE")]
     device: String,
     #[command(flatten)]
+    clip: ClipArgs,
+    #[command(flatten)]
     post: PostArgs,
 }
 
@@ -161,6 +214,8 @@ impl BatchArgs {
 /// `emoface batch MANIFEST -o DIR`: runs the manifest, prints the summary, fails when an item failed.
 pub fn batch(args: BatchArgs, engines: EngineSource<'_>) -> Result<()> {
     let default_formats = batch::parse_formats(&args.formats).map_err(anyhow::Error::msg)?;
+    check_width(args.width)?;
+    let max_clip_s = args.clip.limits()?.max_s;
     if default_formats.is_empty() {
         bail!("--formats names no format");
     }
@@ -184,6 +239,7 @@ pub fn batch(args: BatchArgs, engines: EngineSource<'_>) -> Result<()> {
     }
     let options = RunOptions {
         jobs,
+        max_clip_s,
         post: args.post.settings()?,
         preview: PreviewOptions {
             face_width: args.width,
@@ -263,6 +319,9 @@ fn print_summary(s: &Summary) {
             "  cleaned     {:>6}  temporary files of runs that were killed",
             s.stale_files_removed
         );
+    }
+    for w in &s.warnings {
+        println!("  warning: line {} ({}): {}", w.line, w.output, w.reason);
     }
     for f in &s.failed {
         println!("  failed: line {} ({}): {}", f.line, f.output, f.reason);
