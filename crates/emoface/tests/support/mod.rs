@@ -2,3 +2,4 @@
 #![allow(dead_code)] // each test file uses its own subset
 
 pub mod flac;
+pub mod fuzz;
