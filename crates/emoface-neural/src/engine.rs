@@ -196,6 +196,18 @@ pub fn plan_windows(t: usize, window: usize, overlap: usize) -> Vec<(usize, usiz
         .collect()
 }
 
+/// Finite audio through a sound network gives finite frames; a checkpoint whose weights hold NaN or
+/// inf does not, and says so here rather than at the writer.
+pub(crate) fn check_output(frames: &[Frame], first: usize) -> Result<(), EngineError> {
+    emoface::animation::check_finite(frames, first).map_err(|e| {
+        EngineError::Run(format!(
+            "the network computed {} for {} at frame {}: its weights are not all finite numbers \
+             (a damaged checkpoint?)",
+            e.value, e.control, e.frame
+        ))
+    })
+}
+
 impl Engine for NeuralEngine {
     fn name(&self) -> &str {
         "neural"
@@ -211,6 +223,7 @@ impl Engine for NeuralEngine {
         let frames = self
             .run(&speech.normalised(), &weights, progress)
             .map_err(|e| EngineError::Run(e.to_string()))?;
+        check_output(&frames, 0)?;
         Ok(Animation::new(FPS, frames))
     }
 

@@ -567,11 +567,17 @@ impl EngineStream for NeuralStream<'_> {
                 "the stream has finished; start a new one".into(),
             ));
         }
-        self.push_inner(samples).map_err(engine_error)
+        let first = self.emitted;
+        let frames = self.push_inner(samples).map_err(engine_error)?;
+        crate::engine::check_output(&frames, first)?;
+        Ok(frames)
     }
 
     fn finish(&mut self) -> Result<Vec<Frame>, EngineError> {
-        self.finish_inner().map_err(engine_error)
+        let first = self.emitted;
+        let frames = self.finish_inner().map_err(engine_error)?;
+        crate::engine::check_output(&frames, first)?;
+        Ok(frames)
     }
 
     fn set_emotion(&mut self, emotion: EmotionTrack) {

@@ -125,6 +125,39 @@ fn wrong_shape() {
     );
 }
 
+/// A weight that is NaN (the checkpoint fuzz target flipped one in): the model loads, and the
+/// engine refuses the frames it computes, naming the cause, offline and live.
+#[test]
+fn non_finite_weights_are_refused_by_the_engine() {
+    use emoface::engine::Engine;
+    let dir = tempfile::tempdir().unwrap();
+    let path = edited(dir.path(), |t| {
+        let w = &t["out_fn.bias"];
+        let mut v = w.to_vec1::<f32>().unwrap();
+        v[3] = f32::NAN;
+        let nan = Tensor::from_vec(v, w.dims(), &Device::Cpu).unwrap();
+        t.insert("out_fn.bias".into(), nan);
+    });
+    let engine = emoface_neural::NeuralEngine::new(
+        EmoFace::load(&path).unwrap(),
+        emoface_neural::LongAudio::Exact,
+    )
+    .unwrap();
+    let speech = emoface::audio::Speech::from_samples_16k(vec![0.1; 4000]).unwrap();
+    let e = engine
+        .animate(&speech, &emoface::Emotion::Sad.into())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("NaN") && e.contains("not all finite"), "{e}");
+    let mut stream = engine.stream(emoface::Emotion::Sad.into()).unwrap();
+    let live = stream
+        .push(&[0.1; 16_000])
+        .and_then(|_| stream.finish())
+        .unwrap_err()
+        .to_string();
+    assert!(live.contains("not all finite"), "{live}");
+}
+
 #[test]
 fn bad_metadata_config() {
     let dir = tempfile::tempdir().unwrap();
