@@ -1,4 +1,8 @@
-//! Demuxing and decoding through symphonia, down to mono samples at the stream's own rate.
+//! Demuxing and decoding through symphonia; the samples go to a [`MonoSink`].
+//!
+//! Codecs are symphonia's, and Opus (which symphonia 0.6 demuxes but does not decode) through
+//! [`super::opus`]. An MP4 track's edit list, which symphonia does not apply, is read first and
+//! applied by the sink ([`super::mp4_edits`]).
 
 use std::any::Any;
 use std::cell::Cell;
@@ -22,25 +26,39 @@ use symphonia::core::io::{MediaSource, MediaSourceStream};
 use symphonia::core::meta::MetadataOptions;
 
 use super::mp4_edits::{self, Edit};
-use super::resample::RATES;
-use super::{AudioError, Speech, check_finite, resample_to_16k};
+use super::sink::{MonoSink, Output};
+use super::{AudioError, DecodeLimits, Speech, Truncation};
 
 /// Longest packet of any codec here (FLAC's largest block); a damaged packet claiming more is not
 /// believed when its length is filled with silence.
 const MAX_PACKET_FRAMES: u64 = 65_535;
 
-/// Decode the audio file at `path` into [`Speech`].
+/// Decode the audio file at `path` into [`Speech`], up to [`super::DEFAULT_MAX_CLIP_S`].
 ///
 /// The format is probed from the content; the extension is only a hint.
 pub fn load(path: &Path) -> Result<Speech, AudioError> {
-    let (mono, rate) = load_mono(path)?;
-    to_speech(&mono, rate).map_err(|e| e.in_file(path))
+    load_with(path, &DecodeLimits::default())
+}
+
+/// [`load`] within `limits`.
+pub fn load_with(path: &Path, limits: &DecodeLimits) -> Result<Speech, AudioError> {
+    let (samples, _, truncation) = load_as(path, limits, Output::Speech)?;
+    to_speech(samples, truncation).map_err(|e| e.in_file(path))
 }
 
 /// Decode the audio file at `path` to its mono mix (the channels averaged) at the file's own sample
-/// rate, before any resampling: for measures defined on the recording as it is. The samples are
-/// finite; there may be none.
+/// rate, before any resampling, up to [`super::DEFAULT_MAX_CLIP_S`]: for measures defined on the
+/// recording as it is. The samples are finite; there may be none.
 pub fn load_mono(path: &Path) -> Result<(Vec<f32>, u32), AudioError> {
+    let (samples, rate, _) = load_as(path, &DecodeLimits::default(), Output::Native)?;
+    Ok((samples, rate))
+}
+
+fn load_as(
+    path: &Path,
+    limits: &DecodeLimits,
+    output: Output,
+) -> Result<(Vec<f32>, u32, Option<Truncation>), AudioError> {
     let io_error = |source| AudioError::Io {
         path: path.to_path_buf(),
         source,
@@ -55,56 +73,74 @@ pub fn load_mono(path: &Path) -> Result<(Vec<f32>, u32), AudioError> {
         return Err(AudioError::Empty { file: None }.in_file(path));
     }
     let hint = path.extension().and_then(|ext| ext.to_str());
-    decode_native(Box::new(file), hint).map_err(|e| e.in_file(path))
+    decode_source(Box::new(file), hint, limits, output).map_err(|e| e.in_file(path))
 }
 
-/// Decode an audio file held in memory into [`Speech`].
+/// Decode an audio file held in memory into [`Speech`], up to [`super::DEFAULT_MAX_CLIP_S`].
 ///
 /// `extension_hint` (such as `"wav"` or `".mp3"`) only helps the probe; the content decides.
-pub fn decode(bytes: Vec<u8>, extension_hint: Option<&str>) -> Result<Speech, AudioError> {
-    if bytes.is_empty() {
+pub fn decode(
+    bytes: impl AsRef<[u8]> + Send + Sync + 'static,
+    extension_hint: Option<&str>,
+) -> Result<Speech, AudioError> {
+    decode_with(bytes, extension_hint, &DecodeLimits::default())
+}
+
+/// [`decode`] within `limits`.
+pub fn decode_with(
+    bytes: impl AsRef<[u8]> + Send + Sync + 'static,
+    extension_hint: Option<&str>,
+    limits: &DecodeLimits,
+) -> Result<Speech, AudioError> {
+    if bytes.as_ref().is_empty() {
         return Err(AudioError::Empty { file: None });
     }
-    let (mono, rate) = decode_native(Box::new(Cursor::new(bytes)), extension_hint)?;
-    to_speech(&mono, rate)
+    let (samples, _, truncation) = decode_source(
+        Box::new(Cursor::new(bytes)),
+        extension_hint,
+        limits,
+        Output::Speech,
+    )?;
+    to_speech(samples, truncation)
 }
 
-/// Finite mono samples at their own rate, resampled to 16 kHz.
-fn to_speech(mono: &[f32], rate: u32) -> Result<Speech, AudioError> {
-    Speech::from_samples_16k(resample_to_16k(mono, rate)?)
+/// 16 kHz samples from the sink as [`Speech`].
+fn to_speech(samples: Vec<f32>, truncation: Option<Truncation>) -> Result<Speech, AudioError> {
+    Ok(Speech::from_samples_16k(samples)?.with_truncation(truncation))
 }
 
-/// The mono mix at the stream's own rate, checked finite.
-fn decode_native(
+fn decode_source(
     mut source: Box<dyn MediaSource>,
     extension_hint: Option<&str>,
-) -> Result<(Vec<f32>, u32), AudioError> {
+    limits: &DecodeLimits,
+    output: Output,
+) -> Result<(Vec<f32>, u32, Option<Truncation>), AudioError> {
     let edits = mp4_edits::read(&mut *source);
     // The decoder's state is dropped whole if it panics, so nothing half-updated is observed.
     quiet_decoder_panics();
     DECODING.with(|d| d.set(true));
     let caught = panic::catch_unwind(AssertUnwindSafe(|| {
-        decode_mono(source, extension_hint, &edits)
+        decode_mono(source, extension_hint, limits, output, &edits)
     }));
     DECODING.with(|d| d.set(false));
-    let (mono, rate) = caught.unwrap_or_else(|payload| {
+    caught.unwrap_or_else(|payload| {
         Err(AudioError::Decode {
             file: None,
             detail: format!("the decoder panicked: {}", panic_message(&*payload)),
         })
-    })?;
-    // Checked before resampling: the sinc filter would smear one NaN over hundreds of samples.
-    check_finite(&mono, rate)?;
-    Ok((mono, rate))
+    })
 }
 
 /// All of the default audio track (the first, unless another is flagged default), averaged over
-/// channels, cut to its MP4 edit list if it has one, and its sample rate.
+/// channels, cut to its MP4 edit list if it has one, as `output` asks (resampled to 16 kHz, or at
+/// its own rate); its rate; and whether the file held less than its header declared.
 fn decode_mono(
     source: Box<dyn MediaSource>,
     extension_hint: Option<&str>,
+    limits: &DecodeLimits,
+    output: Output,
     edits: &HashMap<u32, Edit>,
-) -> Result<(Vec<f32>, u32), AudioError> {
+) -> Result<(Vec<f32>, u32, Option<Truncation>), AudioError> {
     let mut hint = Hint::new();
     if let Some(ext) = extension_hint {
         hint.with_extension(&ext.trim_start_matches('.').to_ascii_lowercase());
@@ -124,20 +160,21 @@ fn decode_mono(
         .or_else(|| format.first_track(TrackType::Audio))
         .ok_or(AudioError::NoAudioTrack { file: None })?;
     let track_id = track.id;
+    let declared_frames = track.num_frames;
     let params = track
         .codec_params
         .as_ref()
         .and_then(|params| params.audio())
         .ok_or(AudioError::NoAudioTrack { file: None })?;
-    let corrupt = |detail: &str| AudioError::CorruptHeader {
-        file: None,
-        detail: detail.into(),
-    };
     if params.channels.as_ref().is_some_and(|c| c.count() == 0) {
-        return Err(corrupt("the header claims 0 channels"));
+        return Err(AudioError::CorruptHeader {
+            file: None,
+            detail: "the header claims 0 channels".into(),
+        });
     }
+    let mut sink = MonoSink::new(limits, output, edits.get(&track_id).copied());
     if let Some(rate) = params.sample_rate {
-        check_rate(rate)?;
+        sink.set_rate(rate)?;
     }
     let mut decoder = codecs()
         .make_audio_decoder(params, &AudioDecoderOptions::default())
@@ -146,8 +183,6 @@ fn decode_mono(
             detail: format!("{} audio, {e}", codec_name(params.codec)),
         })?;
 
-    let mut mono = Vec::new();
-    let mut rate = params.sample_rate;
     let mut interleaved: Vec<f32> = Vec::new();
     let mut decoded_packets = 0usize;
     let mut first_failure = None;
@@ -166,31 +201,14 @@ fn decode_mono(
         match decoder.decode(&packet) {
             Ok(buffer) => {
                 let spec = buffer.spec();
-                let channels = spec.channels().count();
-                if channels == 0 {
-                    return Err(corrupt("the stream has 0 channels"));
-                }
-                check_rate(spec.rate())?;
-                match rate {
-                    Some(r) if r != spec.rate() => {
-                        return Err(AudioError::Decode {
-                            file: None,
-                            detail: format!(
-                                "the sample rate changes mid-stream from {r} Hz to {} Hz",
-                                spec.rate()
-                            ),
-                        });
-                    }
-                    _ => rate = Some(spec.rate()),
-                }
+                sink.set_rate(spec.rate())?;
                 buffer.copy_to_vec_interleaved(&mut interleaved);
-                mix_into(&mut mono, &interleaved, channels);
+                sink.push(&interleaved, spec.channels().count())?;
                 decoded_packets += 1;
             }
             // One bad packet: keep the timeline by putting silence where it was.
             Err(e @ (SymphoniaError::DecodeError(_) | SymphoniaError::IoError(_))) => {
-                let gap = packet.dur.get().min(MAX_PACKET_FRAMES) as usize;
-                mono.resize(mono.len() + gap, 0.0);
+                sink.push_silence(packet.dur.get().min(MAX_PACKET_FRAMES))?;
                 first_failure.get_or_insert(e);
             }
             Err(e) => return Err(decode_error(&e)),
@@ -201,14 +219,12 @@ fn decode_mono(
     {
         return Err(decode_error(&e));
     }
-    if let (Some(edit), Some(rate)) = (edits.get(&track_id), rate) {
-        edit.apply(&mut mono, rate);
-    }
-    match rate {
-        Some(rate) => Ok((mono, rate)),
-        None if mono.is_empty() => Ok((mono, super::SAMPLE_RATE)),
-        None => Err(corrupt("the stream has no sample rate")),
-    }
+    let truncation = match (declared_frames, sink.rate()) {
+        (Some(declared), Some(rate)) => truncation(declared, sink.frames(), rate),
+        _ => None,
+    };
+    let (samples, rate) = sink.finish()?;
+    Ok((samples, rate, truncation))
 }
 
 /// symphonia's decoders, and Opus, which symphonia 0.6 demuxes but does not decode.
@@ -222,33 +238,14 @@ fn codecs() -> &'static CodecRegistry {
     &CODECS
 }
 
-/// A sample rate from a header, refused as corrupt when no real recording could have it.
-fn check_rate(rate: u32) -> Result<(), AudioError> {
-    if RATES.contains(&rate) {
-        return Ok(());
-    }
-    Err(AudioError::CorruptHeader {
-        file: None,
-        detail: format!(
-            "the header claims a sample rate of {rate} Hz (supported: {} to {} Hz)",
-            RATES.start(),
-            RATES.end()
-        ),
+/// A shortfall of decoded frames against the declared count, when it is more than container
+/// rounding (encoder delay and padding, a partial last block): 1 % of the clip and 50 ms.
+fn truncation(declared: u64, decoded: u64, rate: u32) -> Option<Truncation> {
+    let tolerance = (declared / 100).max(u64::from(rate) / 20);
+    (decoded.saturating_add(tolerance) < declared).then(|| Truncation {
+        declared_s: declared as f64 / f64::from(rate),
+        decoded_s: decoded as f64 / f64::from(rate),
     })
-}
-
-/// Append the average of each frame of `interleaved` (`channels` samples per frame) to `mono`.
-fn mix_into(mono: &mut Vec<f32>, interleaved: &[f32], channels: usize) {
-    if channels == 1 {
-        mono.extend_from_slice(interleaved);
-        return;
-    }
-    let scale = 1.0 / channels as f32;
-    mono.extend(
-        interleaved
-            .chunks_exact(channels)
-            .map(|frame| frame.iter().sum::<f32>() * scale),
-    );
 }
 
 /// A failed probe: nothing recognised the bytes, or a recognised container's header is broken.

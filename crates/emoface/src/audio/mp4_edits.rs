@@ -31,22 +31,49 @@ pub(super) struct Edit {
 }
 
 impl Edit {
-    /// Cut `mono` (decoded at `rate` Hz) to the presented span.
-    pub(super) fn apply(&self, mono: &mut Vec<f32>, rate: u32) {
-        let samples = |t: u64, scale: u32| {
-            (u128::from(t) * u128::from(rate) / u128::from(scale)).min(usize::MAX as u128) as usize
+    /// The span in frames of a track decoded at `rate` Hz, to apply as the samples arrive.
+    pub(super) fn window(&self, rate: u32) -> Window {
+        let frames = |t: u64, scale: u32| {
+            (u128::from(t) * u128::from(rate) / u128::from(scale)).min(u128::from(u64::MAX)) as u64
         };
-        let start = samples(self.media_time, self.media_scale).min(mono.len());
-        mono.drain(..start);
-        if self.duration > 0 {
-            mono.truncate(samples(self.duration, self.movie_scale));
+        Window {
+            skip: frames(self.media_time, self.media_scale),
+            left: (self.duration > 0).then(|| frames(self.duration, self.movie_scale)),
+            delay: frames(self.delay, self.movie_scale),
         }
-        // A delay longer than the audio itself is not a recording's: left out rather than
-        // allocated.
-        let delay = samples(self.delay, self.movie_scale);
-        if delay <= mono.len() {
-            mono.splice(0..0, std::iter::repeat_n(0.0, delay));
+    }
+}
+
+/// An edit's span in frames at the decoded rate: the priming to drop, how much to keep, and the
+/// silence to put before it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Window {
+    /// Frames still to drop before the presented span.
+    skip: u64,
+    /// Frames of the span still to keep; `None` to the end.
+    left: Option<u64>,
+    /// Frames of silence before the span (empty edits).
+    delay: u64,
+}
+
+impl Window {
+    /// Of the next `n` decoded frames, the ones presented (a range within them).
+    pub(super) fn take(&mut self, n: usize) -> std::ops::Range<usize> {
+        let n = n as u64;
+        let start = self.skip.min(n);
+        self.skip -= start;
+        let mut end = n;
+        if let Some(left) = &mut self.left {
+            end = start + (*left).min(n - start);
+            *left -= end - start;
         }
+        start as usize..end as usize
+    }
+
+    /// Frames of silence to put first when `kept` frames were presented: none when the delay is
+    /// longer than the audio itself, which is not a recording's (left out rather than allocated).
+    pub(super) fn delay(&self, kept: u64) -> u64 {
+        if self.delay <= kept { self.delay } else { 0 }
     }
 }
 
@@ -205,25 +232,37 @@ mod tests {
         }
     }
 
+    /// `mono` through the edit's window in packets of 1000 frames, as the decoder's sink applies it.
+    fn apply(edit: Edit, mono: &mut Vec<f32>, rate: u32) {
+        let mut window = edit.window(rate);
+        let mut kept: Vec<f32> = mono
+            .chunks(1000)
+            .flat_map(|packet| packet[window.take(packet.len())].to_vec())
+            .collect();
+        let delay = window.delay(kept.len() as u64) as usize;
+        kept.splice(0..0, std::iter::repeat_n(0.0, delay));
+        *mono = kept;
+    }
+
     #[test]
     fn an_edit_keeps_its_span_after_the_priming() {
         // ffmpeg's AAC: 1024 samples of priming, then 4634 ms (movie time scale 1000).
         let mut mono: Vec<f32> = (0..224_256).map(|i| i as f32).collect();
-        edit(0, 1024, 4634).apply(&mut mono, 48_000);
+        apply(edit(0, 1024, 4634), &mut mono, 48_000);
         assert_eq!(mono.len(), 222_432);
         assert_eq!(mono[0], 1024.0);
         // "To the end".
         let mut mono: Vec<f32> = (0..5000).map(|i| i as f32).collect();
-        edit(0, 2112, 0).apply(&mut mono, 48_000);
+        apply(edit(0, 2112, 0), &mut mono, 48_000);
         assert_eq!((mono.len(), mono[0]), (2888, 2112.0));
         // 10 ms of movie before the track starts: 480 samples of silence first.
         let mut mono = vec![1.0f32; 48_000];
-        edit(10, 0, 0).apply(&mut mono, 48_000);
+        apply(edit(10, 0, 0), &mut mono, 48_000);
         assert_eq!(mono.len(), 48_480);
         assert!(mono[..480].iter().all(|&v| v == 0.0) && mono[480] == 1.0);
         // Media time past the end, and a delay longer than what is left: nothing is invented.
         let mut mono = vec![1.0f32; 100];
-        edit(1_000_000_000, 1_000_000, 0).apply(&mut mono, 48_000);
+        apply(edit(1_000_000_000, 1_000_000, 0), &mut mono, 48_000);
         assert!(mono.is_empty());
     }
 
