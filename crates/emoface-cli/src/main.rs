@@ -150,7 +150,8 @@ struct AnimateArgs {
     /// standard output.
     #[arg(short, long, value_name = "OUT", required_unless_present = "live_link")]
     output: Option<PathBuf>,
-    /// Frames the mouth moves ahead of the sound (weights-free engine).
+    /// Frames the mouth moves earlier than the timing it learned from real performances
+    /// (weights-free engine; each adds 17 ms of look-ahead).
     #[arg(long, default_value_t = AcousticSettings::default().lead_frames, value_name = "FRAMES")]
     lead_frames: usize,
     /// Scale of speech motion (weights-free engine); 1 is as designed.
