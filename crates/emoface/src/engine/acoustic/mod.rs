@@ -152,8 +152,9 @@ impl Engine for AcousticEngine {
 /// The weights-free engine on a live stream: 16 kHz samples in, frames out as soon as they are final.
 ///
 /// Frame `t` is final once the analysis window of frame `t + lead_frames + L` has been heard, where
-/// `L` is the model's look-ahead: the look-ahead is `lead_frames + L` frames plus half a window
-/// (16 ms), and at most one frame more while a frame's samples arrive. The output equals
+/// `L` is what the model and the closure test read ahead (6 frames, 100 ms): the look-ahead is
+/// `lead_frames + L` frames plus half a window (16 ms), and at most one frame more while a frame's
+/// samples arrive. The output equals
 /// [`AcousticEngine::animate`] on the whole clip, bit for bit, however the audio is cut into chunks.
 pub struct AcousticStream<'a> {
     engine: &'a AcousticEngine,
@@ -211,10 +212,17 @@ impl<'a> AcousticStream<'a> {
         }
     }
 
-    /// Frames the output reaches ahead of the frame it emits.
+    /// Frames the output reaches ahead of the frame it emits: the model's look-ahead, or the closure
+    /// test's if longer, after the lead.
     fn reach(&self) -> usize {
         let ahead = self.model.layout().lookahead().max(CLOSURE_FRAMES as usize);
         self.engine.settings.lead_frames + ahead
+    }
+
+    /// Frames before the frame it reads that an output needs: the model's history, or the closure
+    /// test's if longer.
+    fn history(&self) -> usize {
+        self.model.layout().history().max(CLOSURE_FRAMES as usize)
     }
 
     /// Emit the next frame; its cues and those around it are analysed, and frames past `last` (the
@@ -232,11 +240,10 @@ impl<'a> AcousticStream<'a> {
             .step(Articulation::new(shape, cue(k as i64), around));
         let weights = self.emotion.weights_at(t as f64 / f64::from(FPS));
         self.emitted += 1;
-        // The next frame reads from its own frame minus the layout's history on: drop what is older.
-        let history = self.model.layout().history().max(CLOSURE_FRAMES as usize);
+        // The next frame reads from its own frame minus the history on: drop what is older.
         let keep_from = (self.emitted + self.engine.settings.lead_frames)
             .min(last)
-            .saturating_sub(history);
+            .saturating_sub(self.history());
         while self.cues_from < keep_from {
             self.cues.pop_front();
             self.cues_from += 1;
