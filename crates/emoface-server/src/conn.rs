@@ -20,6 +20,7 @@ use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{Semaphore, watch};
 
 use crate::Limits;
+use crate::metrics::{Metrics, UNROUTED};
 
 /// Largest request head (request line and headers).
 pub const MAX_HEAD_BYTES: usize = 16 << 10;
@@ -31,11 +32,14 @@ pub const MAX_HEADERS: usize = 64;
 /// How long shutdown waits for open connections to finish.
 const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(30);
 
-/// Accept connections until `shutdown`, then let open ones finish (up to [`SHUTDOWN_GRACE`]).
+/// Accept connections until `shutdown`, then let open ones finish (up to [`SHUTDOWN_GRACE`]). Each
+/// connection is served by the router `app` holds when it is accepted (the loading one, then the
+/// service's); the answers given here, before routing, are counted in `metrics`.
 pub(crate) async fn serve(
     listener: TcpListener,
-    app: Router,
+    app: watch::Receiver<Router>,
     limits: Limits,
+    metrics: &Arc<Metrics>,
     shutdown: impl std::future::Future<Output = ()>,
 ) {
     let open = Arc::new(Semaphore::new(limits.max_connections));
@@ -55,8 +59,12 @@ pub(crate) async fn serve(
                 }
             },
         };
+        let accepted = Refusals {
+            metrics: Arc::clone(metrics),
+            since: std::time::Instant::now(),
+        };
         let Ok(permit) = Arc::clone(&open).try_acquire_owned() else {
-            tokio::spawn(refuse(
+            tokio::spawn(accepted.refuse(
                 stream,
                 503,
                 "Service Unavailable",
@@ -64,9 +72,10 @@ pub(crate) async fn serve(
             ));
             continue;
         };
-        let (app, limits, stopping) = (app.clone(), Arc::clone(&limits), stopping.clone());
+        let app = app.borrow().clone();
+        let (limits, stopping) = (Arc::clone(&limits), stopping.clone());
         tokio::spawn(async move {
-            connection(stream, app, &limits, stopping).await;
+            connection(stream, app, &limits, stopping, accepted).await;
             drop(permit);
         });
     }
@@ -80,6 +89,7 @@ async fn connection(
     app: Router,
     limits: &Limits,
     mut stopping: watch::Receiver<bool>,
+    accepted: Refusals,
 ) {
     let _ = stream.set_nodelay(true);
     let head = match tokio::time::timeout(limits.header_timeout, read_head(&mut stream)).await {
@@ -88,11 +98,13 @@ async fn connection(
                 "the request head did not arrive within {} s",
                 limits.header_timeout.as_secs_f64()
             );
-            return refuse(stream, 408, "Request Timeout", message).await;
+            return accepted
+                .refuse(stream, 408, "Request Timeout", message)
+                .await;
         }
         Ok(Err(HeadError::Closed)) => return,
         Ok(Err(HeadError::Refused(status, reason, message))) => {
-            return refuse(stream, status, reason, message).await;
+            return accepted.refuse(stream, status, reason, message).await;
         }
         Ok(Ok(head)) => head,
     };
@@ -254,18 +266,27 @@ fn too_large() -> HeadError {
 }
 
 /// Answer `status` with a JSON error and close.
-async fn refuse(mut stream: TcpStream, status: u16, reason: &str, message: String) {
-    let body = json!({ "error": message }).to_string();
-    let response = format!(
-        "HTTP/1.1 {status} {reason}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    let write = async {
-        stream.write_all(response.as_bytes()).await?;
-        stream.shutdown().await
-    };
-    // A client that does not read its answer does not hold the task.
-    let _ = tokio::time::timeout(std::time::Duration::from_secs(5), write).await;
+/// A connection's answers before routing: written here, and counted with [`UNROUTED`] as their route.
+struct Refusals {
+    metrics: Arc<Metrics>,
+    since: std::time::Instant,
+}
+
+impl Refusals {
+    async fn refuse(self, mut stream: TcpStream, status: u16, reason: &str, message: String) {
+        let body = json!({ "error": message }).to_string();
+        let response = format!(
+            "HTTP/1.1 {status} {reason}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+            body.len()
+        );
+        let write = async {
+            stream.write_all(response.as_bytes()).await?;
+            stream.shutdown().await
+        };
+        // A client that does not read its answer does not hold the task.
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(5), write).await;
+        self.metrics.request(UNROUTED, status, self.since.elapsed());
+    }
 }
 
 /// The connection with the bytes already read put back in front.

@@ -1,4 +1,4 @@
-//! The HTTP endpoints: health, version and whole-clip animation.
+//! The HTTP endpoints: version and whole-clip animation.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,10 +43,6 @@ impl IntoResponse for ApiError {
     }
 }
 
-pub(crate) async fn health() -> Json<serde_json::Value> {
-    Json(json!({ "status": "ok" }))
-}
-
 pub(crate) async fn version(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
     Json(json!({
         "name": "emoface",
@@ -62,7 +58,15 @@ pub(crate) async fn version(State(state): State<Arc<AppState>>) -> Json<serde_js
 pub(crate) async fn not_found() -> ApiError {
     ApiError::new(
         StatusCode::NOT_FOUND,
-        "no such endpoint; see /health, /version, /v1/animate, /v1/stream",
+        "no such endpoint; see /health, /ready, /metrics, /version, /v1/animate, /v1/stream",
+    )
+}
+
+/// Every route but the monitors' while the engine loads.
+pub(crate) async fn loading() -> ApiError {
+    ApiError::new(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "the engine is still loading; try again shortly",
     )
 }
 
@@ -325,6 +329,7 @@ fn animate_clip(
     if cancel.load(Ordering::Relaxed) {
         return Err(cancelled());
     }
+    state.metrics.audio("clip", speech.duration_s());
     let mut anim = state
         .engine
         .animate(&speech, emotion)

@@ -1,6 +1,8 @@
 //! The emoface service: `POST /v1/animate` turns a clip into an animation in any format, and the
 //! WebSocket `/v1/stream` turns live audio chunks into frames as soon as they are final. `GET /health`
-//! and `GET /version` answer monitors. The API is described in `docs/openapi.yaml`.
+//! (liveness), `GET /ready` (readiness: false while the engine loads and while the server drains),
+//! `GET /metrics` (Prometheus) and `GET /version` answer monitors. The API is described in
+//! `docs/openapi.yaml`.
 //!
 //! Limits keep one client from starving the others, and every one bounds what a request may cost by
 //! what it declares and by what it holds:
@@ -21,12 +23,17 @@
 //! Every error is a JSON body `{"error": "..."}`; nothing a client sends can crash the server, and
 //! nothing it sends makes it write a NaN. Each connection carries one request (`Connection: close`):
 //! the server reads every request head itself, so that every limit above answers in JSON.
-//! `serve` shuts down gracefully on Ctrl-C or SIGTERM.
+//! `serve` shuts down gracefully on Ctrl-C or SIGTERM; after SIGTERM it first goes on serving for
+//! [`Limits::drain`] with `/ready` false, so that a load balancer stops sending it work before it stops.
 
 pub mod client;
 mod conn;
 mod http;
 mod live;
+mod metrics;
+mod monitor;
+
+pub use monitor::Stage;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -36,7 +43,7 @@ use axum::Router;
 use axum::routing::{get, post};
 use emoface::engine::{AcousticEngine, Engine};
 use tokio::net::TcpListener;
-use tokio::sync::Semaphore;
+use tokio::sync::{Semaphore, watch};
 use tower_http::timeout::TimeoutLayer;
 
 /// Service limits.
@@ -64,6 +71,9 @@ pub struct Limits {
     pub idle_timeout: Duration,
     /// How long a clip may wait for a job slot.
     pub queue_timeout: Duration,
+    /// How long the server goes on serving after SIGTERM, with `/ready` false, before it stops
+    /// taking connections (a load balancer's time to take it out of rotation).
+    pub drain: Duration,
 }
 
 impl Default for Limits {
@@ -79,6 +89,7 @@ impl Default for Limits {
             body_timeout: Duration::from_secs(60),
             idle_timeout: Duration::from_secs(30),
             queue_timeout: Duration::from_secs(30),
+            drain: Duration::ZERO,
         }
     }
 }
@@ -119,6 +130,12 @@ impl Limits {
             );
         }
         let day = Duration::from_secs(86_400);
+        if self.drain > day {
+            return bad(
+                "drain",
+                format!("must be at most a day, got {} s", self.drain.as_secs_f64()),
+            );
+        }
         for (setting, d) in [
             ("request_timeout", self.request_timeout),
             ("header_timeout", self.header_timeout),
@@ -183,6 +200,7 @@ pub(crate) struct AppState {
     capacity: Capacity,
     jobs: Arc<Semaphore>,
     sessions: Arc<Semaphore>,
+    metrics: Arc<metrics::Metrics>,
 }
 
 /// A problem starting or running the service.
@@ -198,6 +216,8 @@ pub enum ServeError {
     Run(#[source] std::io::Error),
     #[error("invalid limit: {0}")]
     Limits(#[from] LimitsError),
+    #[error("cannot load the engine: {0}")]
+    Load(String),
 }
 
 /// The service's routes over an engine, with the live capacity measured here. Served with
@@ -205,13 +225,19 @@ pub enum ServeError {
 /// and the JSON bodies of errors found while reading request heads.
 pub fn router(engine: Box<dyn Engine + Send + Sync>, limits: Limits) -> Router {
     let capacity = Capacity::measure(engine.as_ref(), limits.max_sessions);
-    router_with(engine, limits, capacity)
+    router_with(
+        engine,
+        limits,
+        capacity,
+        &Arc::new(monitor::Shared::new(Stage::Ready)),
+    )
 }
 
 fn router_with(
     engine: Box<dyn Engine + Send + Sync>,
     limits: Limits,
     capacity: Capacity,
+    shared: &Arc<monitor::Shared>,
 ) -> Router {
     let state = Arc::new(AppState {
         jobs: Arc::new(Semaphore::new(limits.max_jobs)),
@@ -219,19 +245,38 @@ fn router_with(
         engine,
         limits: limits.clone(),
         capacity,
+        metrics: Arc::clone(&shared.metrics),
     });
-    Router::new()
-        .route("/health", get(http::health))
+    shared.loaded(&state);
+    let app = Router::new()
         .route("/version", get(http::version))
         .route("/v1/animate", post(http::animate))
         .route("/v1/stream", get(live::upgrade))
         .fallback(http::not_found)
+        .with_state(state)
+        .merge(monitor::routes(Arc::clone(shared)))
         .layer(TimeoutLayer::with_status_code(
             axum::http::StatusCode::REQUEST_TIMEOUT,
             limits.request_timeout,
+        ));
+    observed(app, shared)
+}
+
+/// What a server answers while its engine loads: the monitors' routes, and 503 for the rest.
+fn loading_router(shared: &Arc<monitor::Shared>) -> Router {
+    let app = Router::new()
+        .fallback(http::loading)
+        .merge(monitor::routes(Arc::clone(shared)));
+    observed(app, shared)
+}
+
+/// Every answer in JSON, counted and timed.
+fn observed(app: Router, shared: &monitor::Shared) -> Router {
+    app.layer(axum::middleware::map_response(http::json_errors))
+        .layer(axum::middleware::from_fn_with_state(
+            Arc::clone(&shared.metrics),
+            monitor::observe,
         ))
-        .layer(axum::middleware::map_response(http::json_errors))
-        .with_state(state)
 }
 
 /// The weights-free engine, the service's default.
@@ -247,19 +292,39 @@ pub async fn serve(
     limits: Limits,
     ready: impl FnOnce(SocketAddr, Capacity),
 ) -> Result<(), ServeError> {
+    serve_loading(addr, limits, move || Ok(engine), ready).await
+}
+
+/// Bind `addr` at once, make the engine with `load` on a blocking thread, and serve until Ctrl-C or
+/// SIGTERM. While `load` runs, `/health` answers 200, `/ready` 503 and the work routes 503; `ready`
+/// is called with the bound address and the live capacity once the engine serves. A `load` that
+/// fails stops the server with [`ServeError::Load`].
+pub async fn serve_loading<L>(
+    addr: SocketAddr,
+    limits: Limits,
+    load: L,
+    ready: impl FnOnce(SocketAddr, Capacity),
+) -> Result<(), ServeError>
+where
+    L: FnOnce() -> Result<Box<dyn Engine + Send + Sync>, String> + Send + 'static,
+{
     limits.validate()?;
     let listener = TcpListener::bind(addr)
         .await
         .map_err(|source| ServeError::Bind { addr, source })?;
     let local = listener.local_addr().map_err(ServeError::Run)?;
-    let capacity = Capacity::measure(engine.as_ref(), limits.max_sessions);
-    ready(local, capacity);
-    let app = router_with(engine, limits.clone(), capacity);
-    conn::serve(listener, app, limits, shutdown_signal()).await;
-    Ok(())
+    run(
+        listener,
+        limits,
+        load,
+        move |capacity| ready(local, capacity),
+        shutdown_signal(),
+    )
+    .await
 }
 
-/// Serve on a bound listener until `shutdown` completes, with every limit of [`Limits`].
+/// Serve on a bound listener until `shutdown` completes, with every limit of [`Limits`]. The live
+/// capacity is measured before the first connection is taken, so the service is ready from it on.
 pub async fn serve_listener(
     listener: TcpListener,
     engine: Box<dyn Engine + Send + Sync>,
@@ -267,12 +332,90 @@ pub async fn serve_listener(
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), ServeError> {
     limits.validate()?;
-    let app = router(engine, limits.clone());
-    conn::serve(listener, app, limits, shutdown).await;
+    let shared = Arc::new(monitor::Shared::new(Stage::Ready));
+    let capacity = Capacity::measure(engine.as_ref(), limits.max_sessions);
+    let (_routers, router) = watch::channel(router_with(engine, limits.clone(), capacity, &shared));
+    conn::serve(listener, router, limits, &shared.metrics, shutdown).await;
     Ok(())
 }
 
-async fn shutdown_signal() {
+/// [`serve_loading`] on a bound listener, until `shutdown` completes (then at once, with no
+/// [`Limits::drain`]): `ready` is called with the live capacity once the engine serves.
+pub async fn serve_listener_loading<L>(
+    listener: TcpListener,
+    limits: Limits,
+    load: L,
+    ready: impl FnOnce(Capacity),
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), ServeError>
+where
+    L: FnOnce() -> Result<Box<dyn Engine + Send + Sync>, String> + Send + 'static,
+{
+    limits.validate()?;
+    let stop = async {
+        shutdown.await;
+        Signal::Interrupt
+    };
+    run(listener, limits, load, ready, stop).await
+}
+
+/// Answer the monitors at once, load the engine, then serve it until `stop`: `/ready` turns false
+/// at the signal, and after SIGTERM the server goes on for [`Limits::drain`] before it stops taking
+/// connections.
+async fn run<L>(
+    listener: TcpListener,
+    limits: Limits,
+    load: L,
+    ready: impl FnOnce(Capacity),
+    stop: impl std::future::Future<Output = Signal>,
+) -> Result<(), ServeError>
+where
+    L: FnOnce() -> Result<Box<dyn Engine + Send + Sync>, String> + Send + 'static,
+{
+    let shared = Arc::new(monitor::Shared::new(Stage::Loading));
+    let (routers, router) = watch::channel(loading_router(&shared));
+    let max_sessions = limits.max_sessions;
+    let loader = tokio::task::spawn_blocking(move || {
+        let engine = load()?;
+        let capacity = Capacity::measure(engine.as_ref(), max_sessions);
+        Ok::<_, String>((engine, capacity))
+    });
+    let startup = async {
+        let (engine, capacity) = loader
+            .await
+            .map_err(|_| "the loading thread stopped".to_string())??;
+        let _ = routers.send(router_with(engine, limits.clone(), capacity, &shared));
+        shared.set_stage(Stage::Ready);
+        ready(capacity);
+        std::future::pending::<Result<(), String>>().await
+    };
+    let mut load_error = None;
+    let shutdown = async {
+        tokio::select! {
+            signal = stop => {
+                shared.set_stage(Stage::Draining);
+                if signal == Signal::Terminate {
+                    tokio::time::sleep(limits.drain).await;
+                }
+            }
+            Err(e) = startup => load_error = Some(e),
+        }
+    };
+    conn::serve(listener, router, limits.clone(), &shared.metrics, shutdown).await;
+    match load_error {
+        Some(e) => Err(ServeError::Load(e)),
+        None => Ok(()),
+    }
+}
+
+/// The signal that stopped the server.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Signal {
+    Interrupt,
+    Terminate,
+}
+
+async fn shutdown_signal() -> Signal {
     let ctrl_c = async {
         // If the handler cannot be installed the server still stops with the process.
         let _ = tokio::signal::ctrl_c().await;
@@ -289,7 +432,7 @@ async fn shutdown_signal() {
     #[cfg(not(unix))]
     let terminate = std::future::pending::<()>();
     tokio::select! {
-        () = ctrl_c => {},
-        () = terminate => {},
+        () = ctrl_c => Signal::Interrupt,
+        () = terminate => Signal::Terminate,
     }
 }

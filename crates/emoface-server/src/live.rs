@@ -249,6 +249,9 @@ async fn run_session(
                 }
                 last_audio = Instant::now();
                 received += samples.len();
+                state
+                    .metrics
+                    .audio("stream", samples.len() as f64 / f64::from(rate));
                 if received > max_samples {
                     return Err(format!(
                         "the stream is longer than the limit of {} s",
