@@ -16,9 +16,9 @@
 
 use candle_core::Tensor;
 
-use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::config::{Decoder, EmoFaceConfig, Form};
+use crate::error::NeuralError;
 use crate::nn::{Activation, LayerNorm, Linear, Precision, attention, attention_train};
 use crate::regularisation::{TrainPass, dropout};
 

@@ -7,10 +7,10 @@
 use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 
-use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::config::Wav2Vec2Config;
 use crate::cpu::{self, Epilogue, Threads};
+use crate::error::NeuralError;
 use crate::nn::{
     Activation, Conv, GroupedConv, LayerNorm, Linear, Precision, attention, attention_train,
     channel_norm_gelu, column_moments,

@@ -3,7 +3,7 @@
 
 use candle_core::Device;
 
-use crate::NeuralError;
+use crate::error::NeuralError;
 
 /// `cpu`, `cuda` (device 0) or `cuda:N`, as the command line names them.
 pub fn parse_device(name: &str) -> Result<Device, NeuralError> {

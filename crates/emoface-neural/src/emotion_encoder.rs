@@ -7,9 +7,9 @@
 use candle_core::Tensor;
 use emoface::emotion::EmotionWeights;
 
-use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::config::EMOTIONS;
+use crate::error::NeuralError;
 use crate::nn::Linear;
 
 type Result<T> = std::result::Result<T, NeuralError>;

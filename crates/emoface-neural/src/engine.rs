@@ -16,7 +16,7 @@ use emoface::audio::Speech;
 use emoface::emotion::{EmotionTrack, EmotionWeights};
 use emoface::engine::{Engine, EngineError, EngineStream, Progress};
 
-use crate::NeuralError;
+use crate::error::NeuralError;
 use crate::model::EmoFace;
 use crate::stream::{NeuralStream, StreamSettings};
 

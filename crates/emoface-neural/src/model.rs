@@ -12,12 +12,12 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 use emoface::emotion::EmotionWeights;
 
-use crate::NeuralError;
 use crate::audio_encoder::{FeatureExtractor, Wav2Vec2};
 use crate::audio2rig::Audio2Rig;
 use crate::checkpoint::{self, Weights};
 use crate::config::{CONTROLS, EmoFaceConfig, Form};
 use crate::emotion_encoder::EmotionEncoder;
+use crate::error::NeuralError;
 use crate::nn::{Linear, Precision};
 use crate::regularisation::{TrainPass, dropout};
 

@@ -11,9 +11,9 @@ use std::sync::Arc;
 
 use candle_core::{CpuStorage, D, DType, Device, Storage, Tensor};
 
-use crate::NeuralError;
 use crate::checkpoint::Scope;
 use crate::cpu::{self, Epilogue, MatMut, MatRef, Packed, RowBlock, Threads, Values};
+use crate::error::NeuralError;
 use crate::regularisation::TrainPass;
 
 pub use crate::cpu::{Activation, Precision};

@@ -26,7 +26,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::NeuralError;
+use crate::error::NeuralError;
 
 type Result<T> = std::result::Result<T, NeuralError>;
 

@@ -61,8 +61,9 @@ use emoface::engine::{EngineError, EngineStream};
 use serde::{Deserialize, Serialize};
 
 use crate::audio_encoder::{GROUP_NORM_EPS, Layer0Moments};
+use crate::error::NeuralError;
 use crate::model::EmoFace;
-use crate::{NeuralError, Precision};
+use crate::nn::Precision;
 
 /// Seconds of audio in each window, by default.
 pub const DEFAULT_CONTEXT_S: f64 = 1.0;
