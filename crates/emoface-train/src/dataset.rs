@@ -34,8 +34,12 @@ use emoface::formats;
 use emoface::{Emotion, emotion::EMOTION_COUNT};
 use serde::{Serialize, Serializer};
 
-use crate::{AUDIO_DIR, CONTROLS_DIR, Error, Result};
+use crate::error::{Error, Result};
 
+/// Folder of the speech clips in the reference layout.
+pub const AUDIO_DIR: &str = "WAV";
+/// Folder of the control files in the reference layout.
+pub const CONTROLS_DIR: &str = "VALID_CTR";
 /// Extension of the speech clips in the reference layout.
 const AUDIO_EXT: &str = "wav";
 /// Extension of the control files in the reference layout.

@@ -21,7 +21,7 @@ use emoface::{CONTROL_COUNT, Emotion, EmotionTrack, Region, Rig};
 use serde::{Deserialize, Serialize, Serializer};
 
 use crate::dataset::{Clip, Dataset};
-use crate::{Error, Result};
+use crate::error::{Error, Result};
 
 /// Mean absolute errors of the three regions.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -31,7 +31,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::{Error, Result};
+use crate::error::{Error, Result};
 
 /// Rows of the stored positional table, as the reference's `PositionalEncoding(max_len=5000)`.
 pub const PE_MAX_LEN: usize = 5000;

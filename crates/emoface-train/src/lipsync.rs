@@ -42,7 +42,7 @@ use sci_rs::signal::filter::sosfiltfilt_dyn;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{csv_problem, file_stem};
-use crate::{Error, Result};
+use crate::error::{Error, Result};
 
 /// The jaw control the jaw r is measured on.
 pub const JAW_CONTROL: &str = "CTRL_C_jaw-translateY";

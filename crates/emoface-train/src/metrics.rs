@@ -13,8 +13,8 @@ use std::path::Path;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Error, Result};
 use crate::eval::Mae;
-use crate::{Error, Result};
 
 /// Family name of the embedded font (registered by `emoface::blink_stats::render_png`).
 const FONT: &str = "sans-serif";
