@@ -2,6 +2,8 @@
 //! `emoface preview`, and their errors.
 
 mod common;
+#[path = "../../emoface/tests/support/tools.rs"]
+mod tools;
 
 use common::{emoface, speech};
 
@@ -36,6 +38,8 @@ fn animate_writes_every_export_and_preview_by_extension() {
     ];
     if ffmpeg_installed() {
         exts.push("mp4");
+    } else {
+        tools::missing("ffmpeg is not installed, so the .mp4 output is not made");
     }
     for ext in &exts {
         let path = dir.path().join(format!("out.{ext}"));

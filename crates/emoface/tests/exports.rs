@@ -1,6 +1,9 @@
 //! The exports, each read back by a parser written here from its format's description, and the ARKit
 //! mapping against values worked out by hand.
 
+#[path = "support/tools.rs"]
+mod tools;
+
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
@@ -596,7 +599,7 @@ atexit.register(lambda: json.dump(calls, open(__import__("os").environ["EMOFACE_
 #[test]
 fn maya_python_script_keys_the_face_board_when_run() {
     if Command::new("python3").arg("--version").output().is_err() {
-        eprintln!("skipped: python3 is not installed, so the Maya script is not run");
+        tools::missing("python3 is not installed, so the Maya script is not run");
         return;
     }
     let dir = tempfile::tempdir().unwrap();

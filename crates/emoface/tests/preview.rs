@@ -1,6 +1,9 @@
 //! The previews: the drawn face reacts to the controls, the files decode as what they claim to be, and
 //! the HTML player plays in a real browser (headless Chromium, when installed).
 
+#[path = "support/tools.rs"]
+mod tools;
+
 use std::io::{Read as _, Write as _};
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
@@ -306,7 +309,7 @@ fn run_chromium(browser: &str, profile: &Path, extra: &[&str], url: &str) -> Str
 #[test]
 fn the_player_plays_in_headless_chromium() {
     let Some(browser) = chromium() else {
-        eprintln!("skipped: chromium is not installed (apt-get install -y chromium)");
+        tools::missing("chromium is not installed (apt-get install -y chromium)");
         return;
     };
     let (speech, anim) = speech_and_animation();
@@ -396,7 +399,7 @@ fn mp4_has_h264_video_and_the_speech_when_ffmpeg_is_installed() {
     };
     match preview::write_file(&anim, Some(&speech), &path, Preview::FaceMp4, &options) {
         Err(PreviewError::NoFfmpeg) => {
-            eprintln!("skipped: ffmpeg is not installed");
+            tools::missing("ffmpeg is not installed (apt-get install -y ffmpeg)");
             assert!(!path.exists());
             return;
         }
@@ -418,6 +421,7 @@ fn mp4_has_h264_video_and_the_speech_when_ffmpeg_is_installed() {
         .arg(&path)
         .output()
     else {
+        tools::missing("ffprobe is not installed (apt-get install -y ffmpeg)");
         return;
     };
     let text = String::from_utf8_lossy(&probe.stdout);
