@@ -8,6 +8,10 @@ For the base sizes (wav2vec2-base + the paper's Audio2Rig) and the `--tiny` pres
 the state_dict with its shape, mean and standard deviation after `EmoFace(...)` is constructed
 (seed 0). The reference zeroes out_fn before training; this script's model does not, so the test
 leaves out_fn's statistics out.
+
+`tiny_pooled`: the same statistics of the tiny preset over the values of SEEDS models (seeds
+0..SEEDS-1) pooled per tensor, so that small tensors (biases, norms, the emotion embedding) are
+compared to a few percent rather than to their one draw's sampling noise.
 """
 
 import json
@@ -30,6 +34,23 @@ def stats(model):
     return out
 
 
+SEEDS = 256
+
+
+def pooled(make):
+    values = {}
+    for seed in range(SEEDS):
+        torch.manual_seed(seed)
+        for k, v in make().state_dict().items():
+            values.setdefault(k, []).append(v.double().flatten())
+    out = {}
+    for k, vs in values.items():
+        v = torch.cat(vs)
+        out[k] = {"shape": list(vs[0].shape), "values": v.numel(), "mean": v.mean().item(),
+                  "std": v.std(unbiased=False).item()}
+    return out
+
+
 def main():
     torch.manual_seed(0)
     base = EmoFace(Wav2Vec2Config(attn_implementation="eager"))
@@ -38,10 +59,13 @@ def main():
                               num_conv_pos_embeddings=16, num_conv_pos_embedding_groups=4,
                               feat_extract_norm="group", do_stable_layer_norm=False,
                               conv_bias=False, attn_implementation="eager")
-    tiny = EmoFace(tiny_w2v, d_model=32, nhead=2, ffn=64, layers=2, emo_dim=16)
+    def make_tiny():
+        return EmoFace(tiny_w2v, d_model=32, nhead=2, ffn=64, layers=2, emo_dim=16)
+    tiny = make_tiny()
     os.makedirs(OUT, exist_ok=True)
     doc = {"torch": torch.__version__, "transformers": __import__("transformers").__version__,
-           "base": stats(base), "tiny": stats(tiny),
+           "base": stats(base), "tiny": stats(tiny), "seeds": SEEDS,
+           "tiny_pooled": pooled(make_tiny),
            "clones_equal": bool(torch.equal(base.state_dict()["encoder.layers.0.linear1.weight"],
                                             base.state_dict()["encoder.layers.9.linear1.weight"]))}
     with open(os.path.join(OUT, "init_stats.json"), "w") as f:

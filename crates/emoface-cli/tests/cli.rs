@@ -356,22 +356,32 @@ fn bad_audio_gives_one_clear_error_and_no_output_file() {
         ("audio/empty.wav", "empty"),
         ("audio/random.bin", "random.bin"),
         ("audio/truncated_header.wav", "truncated_header.wav"),
-        ("audio/lying_header.wav", "lying_header.wav"),
         ("audio/zero_channels.wav", "zero_channels.wav"),
         ("audio/too_short.wav", "short"),
         ("audio/nan.wav", "nan"),
     ];
     for (file, expect) in cases {
         let audio = fixture(file);
-        let result = emoface(&["animate", audio.to_str().unwrap(), "-o", o]);
-        if file == "audio/lying_header.wav" && result.status.success() {
-            // A header that claims more data than there is may be decoded up to the end of the file;
-            // that is a documented choice, not a failure, so only check that the output is whole.
-            std::fs::remove_file(&out).unwrap();
-            continue;
-        }
         assert_fails(&["animate", audio.to_str().unwrap(), "-o", o], &out, expect);
     }
+}
+
+/// A data chunk that claims 1 MB more than the file holds is decoded up to the end of the file (as
+/// `emoface`'s own audio tests pin): 4000 samples at 16 kHz, 15 frames, not an error.
+#[test]
+fn a_header_that_claims_more_data_than_the_file_holds_animates_what_is_there() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.txt");
+    let audio = fixture("audio/lying_header.wav");
+    let r = emoface(&[
+        "animate",
+        audio.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(text.lines().count(), 4000 * 60 / 16_000);
 }
 
 #[test]

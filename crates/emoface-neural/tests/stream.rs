@@ -178,8 +178,10 @@ fn frame_count_is_the_offline_one() {
 ///
 /// What is asserted: the whole-clip window (the last window, with the whole clip's statistics)
 /// reproduces `grid` to rounding; the window part shrinks
-/// as the window and look-ahead grow; the totals stay within the measured figures with a margin for
-/// rounding on other CPUs (1.1x on the max, which the grid sets, 1.25x on the means).
+/// as the window and look-ahead grow; every figure stays within the measured one, with [`MARGIN`]
+/// for the figures' rounding (half a unit of their last digit is at most 0.6%) and other CPUs'.
+const MARGIN: f64 = 1.02;
+
 #[test]
 fn distance_from_the_offline_engine_is_within_the_measured_bound() {
     let happy: EmotionTrack = Emotion::Happy.into();
@@ -206,10 +208,13 @@ fn distance_from_the_offline_engine_is_within_the_measured_bound() {
              {wmax:.4} mean {wmean:.5}; grid max {gmax:.4} mean {gmean:.5}",
             s.context_s, s.hop_frames, s.lookahead_s
         );
-        assert!(tmax <= total_max * 1.1, "{s:?}: total max {tmax}");
-        assert!(tmean <= total_mean * 1.25, "{s:?}: total mean {tmean}");
-        assert!(wmax <= window_max * 1.25, "{s:?}: window max {wmax}");
-        assert!(wmean <= window_mean * 1.25, "{s:?}: window mean {wmean}");
+        assert!(tmax <= total_max * MARGIN as f32, "{s:?}: total max {tmax}");
+        assert!(tmean <= total_mean * MARGIN, "{s:?}: total mean {tmean}");
+        assert!(
+            wmax <= window_max * MARGIN as f32,
+            "{s:?}: window max {wmax}"
+        );
+        assert!(wmean <= window_mean * MARGIN, "{s:?}: window mean {wmean}");
         assert!(
             wmean < last_window_mean,
             "{s:?}: a longer window is not closer"

@@ -1,9 +1,10 @@
 //! Fresh parameters have the reference checkpoint's key tree and PyTorch's initial statistics, build
 //! the network in both forms, and take wav2vec 2.0 from a Hugging Face checkpoint.
 //!
-//! `tests/fixtures/init_stats.json` (scripts/make_train_fixtures.py, torch 2.15, transformers
+//! `tests/fixtures/init_stats.json` (scripts/make_train_fixtures.py, torch 2.16, transformers
 //! 4.52.4) holds every state_dict tensor of a freshly constructed reference model, base and tiny
-//! sizes, with its shape, mean and standard deviation.
+//! sizes, with its shape, mean and standard deviation; and for the tiny size the same statistics
+//! of every tensor's values pooled over 256 seeds, so that small tensors are held to a few percent.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -36,6 +37,19 @@ fn moments(data: &[f32]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+fn assert_moments(what: &str, (mean, std): (f64, f64), torch: &Stat, tol_mean: f64, tol_std: f64) {
+    assert!(
+        (std - torch.std).abs() <= tol_std,
+        "{what}: std {std} against torch's {} (within {tol_std:.2e})",
+        torch.std
+    );
+    assert!(
+        (mean - torch.mean).abs() <= tol_mean,
+        "{what}: mean {mean} against torch's {} (within {tol_mean:.2e})",
+        torch.mean
+    );
+}
+
 fn compare(which: &str, config: &EmoFaceConfig) {
     let ours = Params::fresh(config, 0).unwrap();
     let torch = torch_stats(which);
@@ -55,15 +69,12 @@ fn compare(which: &str, config: &EmoFaceConfig) {
         // Sampling noise of two independent draws of n values (5 sigma of their difference).
         let tol_std = s.std * (0.02 + 4.0 / n.sqrt()) + 1e-7;
         let tol_mean = 7.0 * s.std.max(std) / n.sqrt() + 1e-6;
-        assert!(
-            (std - s.std).abs() <= tol_std,
-            "{which}: {name}: std {std} against torch's {}",
-            s.std
-        );
-        assert!(
-            (mean - s.mean).abs() <= tol_mean,
-            "{which}: {name}: mean {mean} against torch's {}",
-            s.mean
+        assert_moments(
+            &format!("{which}: {name}"),
+            (mean, std),
+            s,
+            tol_mean,
+            tol_std,
         );
     }
 }
@@ -76,6 +87,58 @@ fn base_parameters_match_torchs_key_tree_and_initialisation() {
 #[test]
 fn tiny_parameters_match_torchs_key_tree_and_initialisation() {
     compare("tiny", &tiny_config(Form::Reference));
+}
+
+/// The tiny preset's values pooled over torch's seeds, against ours pooled over as many: with
+/// `N` values per tensor, the spread within 4 / sqrt(N) of torch's (4 sigma of the difference of
+/// two sample deviations), the mean within 7 sigma of the difference.
+#[test]
+fn tiny_initialisation_pooled_over_seeds_matches_torchs() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/init_stats.json");
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    let seeds = doc["seeds"].as_u64().unwrap();
+    let torch = torch_stats("tiny_pooled");
+    let config = tiny_config(Form::Reference);
+    let mut pooled: BTreeMap<String, Vec<f32>> = BTreeMap::new();
+    for seed in 0..seeds {
+        for (name, t) in Params::fresh(&config, seed).unwrap().tensors {
+            pooled.entry(name).or_default().extend(t.data);
+        }
+    }
+    assert_eq!(
+        pooled.keys().collect::<Vec<_>>(),
+        torch.keys().collect::<Vec<_>>()
+    );
+    let mut worst = (0f64, String::new());
+    for (name, data) in &pooled {
+        if name.starts_with("out_fn.") || name == "pos_encoder.pe" {
+            // Zeroed before training by the reference; a fixed table.
+            continue;
+        }
+        let s = &torch[name];
+        let (mean, std) = moments(data);
+        let n = data.len() as f64;
+        let tol_std = 4.0 * s.std / n.sqrt() + 1e-7;
+        let tol_mean = 7.0 * s.std.max(std) / n.sqrt() + 1e-7;
+        if s.std > 0.0 {
+            let rel = (std - s.std).abs() / s.std;
+            if rel > worst.0 {
+                worst = (rel, name.clone());
+            }
+        }
+        assert_moments(
+            &format!("{name} ({n} values)"),
+            (mean, std),
+            s,
+            tol_mean,
+            tol_std,
+        );
+    }
+    eprintln!(
+        "{seeds} seeds: worst spread difference {:.2}% ({})",
+        worst.0 * 100.0,
+        worst.1
+    );
 }
 
 #[test]

@@ -9,6 +9,9 @@ use candle_core::{Device, Tensor};
 use emoface_train::optim::{Adam, step_lr};
 
 const NAMES: [&str; 3] = ["a", "b", "c"];
+/// The README's figure ("replay `torch.optim` to 8e-8 relative"), the largest value that rounds to
+/// it: f32 Adam in the same operations as torch's, so other CPUs round alike.
+const README_RELATIVE: f64 = 8.5e-8;
 
 fn fixture() -> HashMap<String, Tensor> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/adam_steplr.safetensors");
@@ -49,7 +52,7 @@ fn adam_and_step_lr_replay_torch() {
                 let rel = f64::from((x - y).abs()) / f64::from(y.abs()).max(1e-3);
                 worst = worst.max(rel);
                 assert!(
-                    rel <= 1e-6,
+                    rel <= README_RELATIVE,
                     "step {step} {k}[{i}]: {x} against torch's {y} ({rel:.2e})"
                 );
             }
