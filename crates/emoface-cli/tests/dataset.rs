@@ -190,21 +190,6 @@ fn check_reads_a_manifest() {
     assert!(error_line(&out).contains("line 1: unknown column \"ctrl\""));
 }
 
-/// A dataset of the committed speech clip with labels from `emoface animate ARGS`.
-fn animated_dataset(clips: &[(&str, &[&str])]) -> tempfile::TempDir {
-    let dir = layout();
-    for (name, args) in clips {
-        let wav = dir.path().join(format!("WAV/{name}.wav"));
-        std::fs::copy(speech("speech_16k.wav"), &wav).expect("copy");
-        let txt = dir.path().join(format!("VALID_CTR/{name}.txt"));
-        let mut all = vec!["animate", path_str(&wav), "-o", path_str(&txt)];
-        all.extend_from_slice(args);
-        let out = emoface(&all);
-        assert!(out.status.success(), "{}", stderr(&out));
-    }
-    dir
-}
-
 fn tiny_model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../emoface-neural/tests/fixtures/tiny_a.pth")
 }
@@ -217,13 +202,62 @@ fn mae(v: &serde_json::Value, region: &str) -> f64 {
         .unwrap_or_else(|| panic!("{region} in {v}"))
 }
 
+/// Hand-written labels (a pattern of values in 0..1) for the committed clip.
+fn hand_label(r: usize, c: usize) -> f64 {
+    ((r * 7 + c * 3) % 11) as f64 / 10.0
+}
+
+/// The mean absolute difference of `emoface animate ARGS` (raw: no smoothing, blinks or gaze) of
+/// the committed clip from [`hand_label`], computed here; and its frame count.
+fn raw_distance(dir: &Path, args: &[&str]) -> (f64, usize) {
+    let out = dir.join("raw.txt");
+    let audio = speech("speech_16k.wav");
+    let mut all = vec!["animate", path_str(&audio), "-o", path_str(&out)];
+    all.extend_from_slice(args);
+    all.extend(RAW);
+    let r = emoface(&all);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let text = std::fs::read_to_string(&out).expect("raw output");
+    let (mut sum, mut n, mut frames) = (0f64, 0usize, 0usize);
+    for (row, line) in text.lines().enumerate() {
+        for (c, v) in line.split(',').enumerate() {
+            sum += (v.parse::<f64>().expect("a number") - hand_label(row, c)).abs();
+            n += 1;
+        }
+        frames += 1;
+    }
+    (sum / n as f64, frames)
+}
+
+/// A dataset of the committed clip (278 frames) under each name, labelled by [`hand_label`].
+fn hand_labelled(names: &[&str]) -> tempfile::TempDir {
+    let dir = layout();
+    for name in names {
+        std::fs::copy(
+            speech("speech_16k.wav"),
+            dir.path().join(format!("WAV/{name}.wav")),
+        )
+        .expect("copy");
+        let mut text = String::new();
+        for r in 0..278 {
+            let row: Vec<String> = (0..174)
+                .map(|c| format!("{:.1}", hand_label(r, c)))
+                .collect();
+            text.push_str(&row.join(","));
+            text.push('\n');
+        }
+        std::fs::write(dir.path().join(format!("VALID_CTR/{name}.txt")), text).expect("labels");
+    }
+    dir
+}
+
 #[test]
-fn eval_compares_the_raw_output_of_the_weights_free_engine() {
-    let raw_happy: Vec<&str> = ["--emotion", "happy"].into_iter().chain(RAW).collect();
-    let dir = animated_dataset(&[
-        ("hap_raw", &raw_happy),
-        ("sad_post", &["--emotion", "sad", "--seed", "3"]),
-    ]);
+fn eval_scores_the_raw_output_of_the_weights_free_engine_against_hand_written_labels() {
+    let dir = hand_labelled(&["hap_hand", "sad_hand"]);
+    let (happy_want, frames) = raw_distance(dir.path(), &["--emotion", "happy"]);
+    let (sad_want, _) = raw_distance(dir.path(), &["--emotion", "sad"]);
+    assert_eq!(frames, 278);
+    std::fs::remove_file(dir.path().join("raw.txt")).expect("remove");
     let json_path = dir.path().join("eval.json");
     // No --model: the weights-free engine.
     let out = emoface(&[
@@ -239,34 +273,40 @@ fn eval_compares_the_raw_output_of_the_weights_free_engine() {
         row(&text, "happy")[1] == "1" && row(&text, "all")[1] == "2",
         "{text}"
     );
-
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&json_path).expect("written")).expect("JSON");
     let model = &json["models"][0];
     assert_eq!(model["model"], "acoustic");
-    let happy = &model["per_emotion"][0];
-    assert_eq!(happy["emotion"], "happy");
-    // Labels are the engine's own raw output to 6 decimals.
-    for region in ["full", "mouth", "eye"] {
-        assert!(mae(happy, region) <= 5e-7, "{happy}");
+    let (happy, sad) = (&model["per_emotion"][0], &model["per_emotion"][1]);
+    assert_eq!(
+        (&happy["emotion"], &sad["emotion"]),
+        (&"happy".into(), &"sad".into())
+    );
+    // animate writes 6 decimals.
+    for (got, want) in [(happy, happy_want), (sad, sad_want)] {
+        assert!(
+            (mae(got, "full") - want).abs() < 1e-6,
+            "{got}: by hand {want}"
+        );
     }
-    // The sad labels went through smoothing, blinks and gaze, which eval leaves out.
-    let sad = &model["per_emotion"][1];
-    assert_eq!(sad["emotion"], "sad");
-    assert!(mae(sad, "eye") > 1e-3, "{sad}");
-    let frames = json["frames"].as_u64().expect("frames");
-    assert_eq!(model["overall"]["frames"].as_u64(), Some(frames));
+    assert!(happy_want > 0.1 && (happy_want - sad_want).abs() > 1e-4);
+    assert_eq!(model["overall"]["frames"].as_u64(), Some(2 * 278));
+    assert_eq!(model["overall"]["frames"], json["frames"]);
     // The overall figure pools both clips (equal lengths here, so it is their mean).
     let all = mae(&model["overall"], "full");
-    assert!((all - (mae(happy, "full") + mae(sad, "full")) / 2.0).abs() < 1e-9);
+    assert!((all - (happy_want + sad_want) / 2.0).abs() < 1e-6);
 }
 
 #[test]
 fn eval_runs_the_tiny_neural_model_next_to_the_weights_free_engine() {
     let model = tiny_model();
-    let mut args = vec!["--emotion", "angry", "--model", path_str(&model)];
-    args.extend(RAW);
-    let dir = animated_dataset(&[("ang_tiny", &args)]);
+    let dir = hand_labelled(&["ang_tiny"]);
+    let (want, _) = raw_distance(
+        dir.path(),
+        &["--emotion", "angry", "--model", path_str(&model)],
+    );
+    let (acoustic_want, _) = raw_distance(dir.path(), &["--emotion", "angry"]);
+    std::fs::remove_file(dir.path().join("raw.txt")).expect("remove");
     let out = emoface(&[
         "eval",
         "--model",
@@ -285,12 +325,14 @@ fn eval_runs_the_tiny_neural_model_next_to_the_weights_free_engine() {
     assert_eq!(models[0]["engine"], "acoustic");
     assert_eq!(models[1]["engine"], "neural");
     assert_eq!(models[1]["model"], path_str(&model));
-    // The network is deterministic: against its own output it scores (almost) zero...
-    for region in ["full", "mouth", "eye"] {
-        assert!(mae(&models[1]["overall"], region) <= 1e-5, "{}", models[1]);
+    // Each scores its raw output's distance from the labels, as computed here.
+    for (m, want) in [(&models[1], want), (&models[0], acoustic_want)] {
+        assert!(
+            (mae(&m["overall"], "full") - want).abs() < 1e-6,
+            "{m}: by hand {want}"
+        );
     }
-    // ...and the other engine does not.
-    assert!(mae(&models[0]["overall"], "full") > 1e-2, "{}", models[0]);
+    assert!((want - acoustic_want).abs() > 1e-3);
     assert_eq!(models[1]["clips"][0]["name"], "ang_tiny");
 
     // The table shows both, side by side.

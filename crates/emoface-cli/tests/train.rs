@@ -5,6 +5,8 @@
 mod common;
 #[path = "../../emoface-train/tests/common/mod.rs"]
 mod synth;
+#[path = "../../emoface/tests/support/tools.rs"]
+mod tools;
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -262,17 +264,53 @@ fn training_errors_are_one_line() {
     assert!(stderr(&r).contains("cannot be used with"), "{}", stderr(&r));
 }
 
+/// The validation MAE a run logs is what `emoface eval` gives its checkpoint on the same data.
+#[test]
+fn validation_mae_during_training_is_what_eval_gives_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, val) = (dir.path().join("data"), dir.path().join("val"));
+    synth::synthetic_dataset(&data, 6, 3, 8);
+    synth::synthetic_dataset(&val, 3, 4, 9);
+    let out = dir.path().join("run");
+    let mut args = tiny_run(&data, &out, "2");
+    let at = args.iter().position(|a| a == "--val-fraction").unwrap();
+    args[at] = "--val-data".into();
+    args[at + 1] = s(&val).into();
+    let r = run(&args);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let lines = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let last: serde_json::Value = serde_json::from_str(lines.lines().last().unwrap()).unwrap();
+    assert_eq!(last["epoch"], 2);
+    let model = out.join("last.safetensors");
+    let e = emoface(&[
+        "eval",
+        "--model",
+        s(&model),
+        "--data",
+        s(&val),
+        "--json",
+        "-",
+    ]);
+    assert!(e.status.success(), "{}", stderr(&e));
+    let json: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+    let overall = &json["models"][0]["overall"];
+    for region in ["full", "mouth", "eye"] {
+        let logged = last[format!("val_{region}")].as_f64().unwrap();
+        let evaluated = overall[region].as_f64().unwrap();
+        assert!(
+            (logged - evaluated).abs() <= 1e-9 * logged.abs(),
+            "{region}: logged {logged}, eval {evaluated}"
+        );
+    }
+}
+
 /// PyTorch's reference model takes a trained checkpoint with `load_state_dict(strict=True)` and
-/// computes what `animate --model` computes. Skips without python3, torch and transformers.
+/// computes what `animate --model` computes. Needs `$EMOFACE_PYTHON` (see `tools`).
 #[test]
 fn pytorch_loads_a_trained_checkpoint_strictly() {
-    let probe = Command::new("python3")
-        .args(["-c", "import torch, transformers"])
-        .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        eprintln!("skipped: python3 with torch and transformers is not installed");
+    let Some(python) = tools::torch_python() else {
         return;
-    }
+    };
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     synth::synthetic_dataset(&data, 6, 3, 8);
@@ -318,7 +356,7 @@ with torch.no_grad():
 r = np.loadtxt(sys.argv[4], delimiter=",")
 print(float(np.abs(y - r).max()))
 "#;
-    let py = Command::new("python3")
+    let py = Command::new(&python)
         .args([
             "-c",
             code,

@@ -192,40 +192,51 @@ fn each_clip_runs_with_its_own_emotion_and_engines_share_the_pass() {
     assert!(close(z.full, (60.0 * 5.0 + 59.0 * 6.0) / 119.0), "{z:?}");
 }
 
+/// Labels written by hand (a pattern of values in 0..1, not any engine's output): the acoustic
+/// engine's MAE is the mean absolute difference of its raw output (before post-processing) from
+/// them, per area as the spec's rule splits the columns, computed here.
 #[test]
-fn the_acoustic_engine_against_its_own_raw_output_scores_zero() {
+fn the_acoustic_engine_scores_its_raw_distance_from_hand_written_labels() {
     let (dir, wav, ctr) = layout();
     let speech_file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../emoface/tests/fixtures/speech/speech_16k.wav");
     std::fs::copy(&speech_file, wav.join("hap_speech.wav")).expect("copy");
     let engine = AcousticEngine::new(AcousticSettings::default()).expect("engine");
     let speech = emoface::audio::load(&speech_file).expect("speech");
+    let frames = speech.frame_count();
+    let label = |r: usize, c: usize| ((r * 7 + c * 3) % 11) as f32 / 10.0;
+    common::write_controls(&ctr.join("hap_speech.txt"), frames, label);
     let raw = engine
         .animate(&speech, &EmotionTrack::from(Emotion::Happy))
         .expect("animates");
-    emoface::formats::write_file(
-        &raw,
-        &ctr.join("hap_speech.txt"),
-        emoface::formats::Format::Reference,
-    )
-    .expect("write");
+    let expected = |keep: &dyn Fn(usize) -> bool| {
+        let (mut sum, mut n) = (0f64, 0usize);
+        for (r, f) in raw.frames().iter().enumerate() {
+            for (c, &v) in f.iter().enumerate().filter(|(c, _)| keep(*c)) {
+                sum += (f64::from(v) - f64::from(label(r, c))).abs();
+                n += 1;
+            }
+        }
+        sum / n as f64
+    };
     let dataset = Dataset::open(dir.path()).expect("opens");
-    let reports = evaluate(&dataset, &[&engine, &Zeros], &mut |_, _| {}).expect("evaluates");
+    let reports = evaluate(&dataset, &[&engine], &mut |_, _| {}).expect("evaluates");
     let m = reports[0].overall.mae.expect("frames");
-    // 6 decimals in the file: at most 5e-7 off in every value.
-    assert!(m.full <= 5e-7 && m.mouth <= 5e-7 && m.eye <= 5e-7, "{m:?}");
-    assert_eq!(reports[0].overall.frames, speech.frame_count());
-    // And the mean absolute value of the raw output is what zeros score.
-    let mean_abs = raw
-        .frames()
-        .iter()
-        .flat_map(|f| f.iter())
-        .map(|&v| f64::from(v).abs())
-        .sum::<f64>()
-        / (raw.len() * CONTROL_COUNT) as f64;
-    let z = reports[1].overall.mae.expect("frames");
-    assert!((z.full - mean_abs).abs() < 1e-6, "{} {mean_abs}", z.full);
-    assert!(mean_abs > 0.01);
+    assert_eq!(reports[0].overall.frames, frames);
+    let want = (
+        expected(&|_| true),
+        expected(&|c| area(c) == Area::Mouth),
+        expected(&|c| area(c) == Area::Eye),
+    );
+    // The labels are exact in 6 decimals; the sums run in f32 or f64.
+    for (got, want, what) in [
+        (m.full, want.0, "full"),
+        (m.mouth, want.1, "mouth"),
+        (m.eye, want.2, "eye"),
+    ] {
+        assert!((got - want).abs() < 1e-6, "{what}: {got}, by hand {want}");
+    }
+    assert!(want.0 > 0.1, "{want:?}");
 }
 
 #[test]
