@@ -216,6 +216,11 @@ async fn stream_all(
         let bytes: Vec<u8> = c.iter().flat_map(|s| s.to_le_bytes()).collect();
         socket.send(Message::Binary(bytes.into())).await.unwrap();
     }
+    end_and_receive(socket).await
+}
+
+/// The end message, then every frame the session sends until its end.
+async fn end_and_receive(socket: &mut Socket) -> Vec<Vec<f32>> {
     socket
         .send(Message::Text(r#"{"type": "end"}"#.into()))
         .await
@@ -237,6 +242,20 @@ async fn stream_all(
     }
 }
 
+/// `frames` of a session with `emotion=sad&seed=9` are the offline pipeline's of `samples`.
+fn assert_sad_9_offline(frames: &[Vec<f32>], samples: &[f32], what: &str) {
+    let want = offline(
+        samples,
+        &EmotionTrack::from(Emotion::Sad),
+        &PostSettings {
+            seed: 9,
+            ..PostSettings::default()
+        },
+    );
+    assert_eq!(frames.len(), want.len());
+    assert!(frames == want, "{what}: live frames differ from offline");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_live_stream_equals_the_offline_pipeline() {
     let addr = start(Limits::default()).await;
@@ -247,16 +266,37 @@ async fn a_live_stream_equals_the_offline_pipeline() {
     let mut socket = connect(addr, "emotion=sad&encoding=f32&seed=9").await;
     // 10 ms chunks, as a headset microphone sends them.
     let frames = stream_all(&mut socket, &samples, 160, |_| None).await;
-    let want = offline(
-        &samples,
-        &EmotionTrack::from(Emotion::Sad),
-        &PostSettings {
-            seed: 9,
-            ..PostSettings::default()
-        },
-    );
-    assert_eq!(frames.len(), want.len());
-    assert!(frames == want, "live frames differ from offline");
+    assert_sad_9_offline(&frames, &samples, "f32");
+}
+
+/// The default encoding, 16-bit samples, in messages whose sizes split samples: a sample's two
+/// bytes may arrive in two messages.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_default_s16_stream_split_at_odd_bytes_equals_the_offline_pipeline() {
+    let addr = start(Limits::default()).await;
+    let samples = emoface::audio::decode(speech_bytes(), None)
+        .unwrap()
+        .samples()
+        .to_vec();
+    // The committed clip is 16-bit, so its samples are exact in s16.
+    let bytes: Vec<u8> = samples
+        .iter()
+        .flat_map(|&s| ((s * 32768.0) as i16).to_le_bytes())
+        .collect();
+    let mut socket = connect(addr, "emotion=sad&seed=9").await;
+    let ready = next_json(&mut socket).await;
+    assert_eq!(ready["type"], "ready", "{ready}");
+    let sizes = [1usize, 3, 1, 321, 2, 777, 1001, 5];
+    let (mut at, mut k) = (0, 0);
+    while at < bytes.len() {
+        let end = (at + sizes[k % sizes.len()]).min(bytes.len());
+        let part = bytes[at..end].to_vec();
+        socket.send(Message::Binary(part.into())).await.unwrap();
+        at = end;
+        k += 1;
+    }
+    let frames = end_and_receive(&mut socket).await;
+    assert_sad_9_offline(&frames, &samples, "s16");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -305,10 +345,27 @@ async fn live_sessions_are_limited_and_bad_messages_are_errors() {
         m["error"].as_str().unwrap().contains("bad control message"),
         "{m}"
     );
+    // The server closes the session after the error; the close handshake ends it, and the slot
+    // comes back once the session has ended: the connection closing is the event waited for.
+    // (tungstenite answers the server's close frame while it reads on, to the end of the stream.)
+    while let Some(Ok(_)) = first.next().await {}
     drop(first);
-    // The slot comes back once the session has ended.
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let mut again = connect(addr, "emotion=happy").await;
+    // The slot is released just after the connection closes: a 503 in between is retried.
+    let mut again = None;
+    for _ in 0..1000 {
+        match tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?emotion=happy")).await
+        {
+            Ok((socket, _)) => {
+                again = Some(socket);
+                break;
+            }
+            Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status() == 503 => {
+                tokio::task::yield_now().await
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    let mut again = again.expect("the slot came back after the session ended");
     assert_eq!(next_json(&mut again).await["type"], "ready");
     let bad = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?encoding=mp3")).await;
     assert!(
