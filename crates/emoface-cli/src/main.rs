@@ -15,9 +15,10 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
+use emoface::Rig;
 use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
 use emoface::formats;
-use emoface::{EmotionLevel, EmotionTrack, Rig};
+use emoface::pipeline::{self, EmotionSpec};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use post_args::PostArgs;
@@ -232,21 +233,18 @@ fn one_line(e: &anyhow::Error) -> String {
     line
 }
 
-fn emotion_track(args: &AnimateArgs) -> Result<EmotionTrack> {
-    let track = match &args.emotion_timeline {
-        Some(keys) => EmotionTrack::parse_timeline(keys)?,
-        None => EmotionTrack::constant(args.emotion.parse::<EmotionLevel>()?),
-    };
-    Ok(track.with_transition(args.transition)?)
-}
-
 fn animate(args: AnimateArgs) -> Result<()> {
     let format = args
         .output
         .as_deref()
         .map(outputs::output_kind)
         .transpose()?;
-    let emotion = emotion_track(&args)?;
+    // --emotion has a default, so a timeline, when given, is what was asked for.
+    let emotion = match &args.emotion_timeline {
+        Some(keys) => EmotionSpec::Timeline(keys.clone()),
+        None => EmotionSpec::Constant(args.emotion.clone()),
+    }
+    .track(args.transition)?;
     let post = args.post.settings()?;
     if args.live_link.is_some() {
         emoface::live_link::check_subject(&args.live_link_subject)?;
@@ -274,11 +272,12 @@ fn animate(args: AnimateArgs) -> Result<()> {
             bar.set_position(done as u64);
         }
     };
-    let mut anim = engine.animate_with_progress(&speech, &emotion, &mut report)?;
+    let anim =
+        pipeline::animate_with_progress(engine.as_ref(), &speech, &emotion, &post, &mut report);
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
-    emoface::post::apply(&mut anim, &post)?;
+    let anim = anim?;
     if let (Some(path), Some(format)) = (&args.output, format) {
         outputs::write_output(&anim, Some(&speech), path, format)?;
     }

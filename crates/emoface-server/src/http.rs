@@ -8,10 +8,12 @@ use axum::body::{Body, Bytes};
 use axum::extract::{Query, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use emoface::EmotionTrack;
 use emoface::audio::{AudioError, DecodeLimits};
+use emoface::emotion::DEFAULT_TRANSITION_S;
 use emoface::formats::{self, Format};
+use emoface::pipeline::{self, EmotionSpec};
 use emoface::post::PostSettings;
-use emoface::{EmotionLevel, EmotionTrack};
 use http_body_util::BodyExt;
 use serde::Deserialize;
 use serde_json::json;
@@ -84,30 +86,15 @@ pub(crate) struct AnimateQuery {
     gaze: Option<bool>,
 }
 
-/// The emotion track a query or control message asks for.
+/// The emotion track a query asks for.
 pub(crate) fn emotion_track(
     emotion: Option<&str>,
     timeline: Option<&str>,
     transition: Option<f64>,
 ) -> Result<EmotionTrack, ApiError> {
-    let bad = |e: emoface::emotion::EmotionError| ApiError::bad_request(e.to_string());
-    let track = match (emotion, timeline) {
-        (Some(_), Some(_)) => {
-            return Err(ApiError::bad_request(
-                "give either emotion or timeline, not both",
-            ));
-        }
-        (_, Some(t)) => EmotionTrack::parse_timeline(t).map_err(bad)?,
-        (e, None) => EmotionTrack::constant(
-            e.unwrap_or("neutral")
-                .parse::<EmotionLevel>()
-                .map_err(bad)?,
-        ),
-    };
-    match transition {
-        Some(t) => track.with_transition(t).map_err(bad),
-        None => Ok(track),
-    }
+    EmotionSpec::from_fields(emotion, timeline)
+        .and_then(|spec| spec.track(transition.unwrap_or(DEFAULT_TRANSITION_S)))
+        .map_err(|e| ApiError::bad_request(e.to_string()))
 }
 
 /// Post-processing switches of a query or session.
@@ -325,20 +312,18 @@ fn animate_clip(
     if cancel.load(Ordering::Relaxed) {
         return Err(cancelled());
     }
-    let mut anim = state
-        .engine
-        .animate(&speech, emotion)
-        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    let anim =
+        pipeline::animate(state.engine.as_ref(), &speech, emotion, post).map_err(|e| match e {
+            emoface::Error::Post(e) => ApiError::bad_request(e.to_string()),
+            emoface::Error::NonFinite(e) => ApiError::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("internal error: {e}"),
+            ),
+            other => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, other.to_string()),
+        })?;
     if cancel.load(Ordering::Relaxed) {
         return Err(cancelled());
     }
-    emoface::post::apply(&mut anim, post).map_err(|e| ApiError::bad_request(e.to_string()))?;
-    anim.check_finite().map_err(|e| {
-        ApiError::new(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("internal error: {e}"),
-        )
-    })?;
     let warning = speech.truncation().map(|t| t.to_string());
     Ok((formats::to_string(&anim, format), warning))
 }

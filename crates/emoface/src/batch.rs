@@ -47,11 +47,12 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::emotion::{DEFAULT_TRANSITION_S, EmotionLevel, EmotionTrack};
+use crate::emotion::DEFAULT_TRANSITION_S;
 use crate::engine::Engine;
 use crate::formats;
 use crate::output::Output;
-use crate::post::{self, PostSettings};
+use crate::pipeline;
+use crate::post::PostSettings;
 use crate::preview::PreviewOptions;
 
 /// A problem with a manifest, a shard or the output folder (problems of single items are reported
@@ -84,14 +85,7 @@ pub enum BatchError {
     },
 }
 
-/// How an item's emotion is given.
-#[derive(Clone, Debug, PartialEq)]
-pub enum EmotionSpec {
-    /// One emotion for the whole clip (`happy:0.6`).
-    Constant(String),
-    /// A timeline (`0:neutral,1.5:happy`).
-    Timeline(String),
-}
+pub use crate::pipeline::EmotionSpec;
 
 /// One manifest row.
 #[derive(Clone, Debug, PartialEq)]
@@ -176,12 +170,11 @@ impl Row {
     ) -> Result<Item, String> {
         let audio = non_empty(self.audio).ok_or("no audio")?;
         let audio = base.join(audio);
-        let emotion = match (non_empty(self.emotion), non_empty(self.timeline)) {
-            (Some(_), Some(_)) => return Err("give an emotion or a timeline, not both".into()),
-            (Some(e), None) => EmotionSpec::Constant(e),
-            (None, Some(t)) => EmotionSpec::Timeline(t),
-            (None, None) => EmotionSpec::Constant("neutral".into()),
-        };
+        let emotion = EmotionSpec::from_fields(
+            non_empty(self.emotion).as_deref(),
+            non_empty(self.timeline).as_deref(),
+        )
+        .map_err(|e| e.to_string())?;
         let output = match non_empty(self.output) {
             Some(o) => o,
             None => audio
@@ -625,22 +618,15 @@ fn make_item(
 ) -> Result<(f64, Option<String>), String> {
     let item = &planned.item;
     let one_line = |e: &dyn std::error::Error| e.to_string();
-    let emotion = match &item.emotion {
-        EmotionSpec::Constant(e) => {
-            EmotionTrack::constant(e.parse::<EmotionLevel>().map_err(|e| one_line(&e))?)
-        }
-        EmotionSpec::Timeline(t) => EmotionTrack::parse_timeline(t).map_err(|e| one_line(&e))?,
-    }
-    .with_transition(DEFAULT_TRANSITION_S)
-    .map_err(|e| one_line(&e))?;
+    let emotion = item
+        .emotion
+        .track(DEFAULT_TRANSITION_S)
+        .map_err(|e| one_line(&e))?;
     let limits = crate::audio::DecodeLimits::max_s(options.max_clip_s);
     let speech = crate::audio::load_with(&item.audio, &limits).map_err(|e| one_line(&e))?;
-    let mut anim = engine
-        .animate(&speech, &emotion)
-        .map_err(|e| one_line(&e))?;
     let mut settings = options.post.clone();
     settings.seed = item_seed(item, options.post.seed);
-    post::apply(&mut anim, &settings).map_err(|e| one_line(&e))?;
+    let anim = pipeline::animate(engine, &speech, &emotion, &settings).map_err(|e| one_line(&e))?;
     for (kind, path) in &planned.outputs {
         output_folder(out_dir, path)?;
         kind.write(&anim, Some(&speech), path, &options.preview)

@@ -93,6 +93,8 @@ pub enum EmotionError {
     Empty,
     #[error("bad transition time {0}: give seconds, 0 or more")]
     Transition(f64),
+    #[error("give either an emotion or a timeline, not both")]
+    Both,
 }
 
 impl FromStr for Emotion {

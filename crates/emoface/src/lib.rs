@@ -22,6 +22,7 @@ pub mod exports;
 pub mod formats;
 pub mod live_link;
 pub mod output;
+pub mod pipeline;
 pub mod post;
 pub mod preview;
 pub mod rig;
