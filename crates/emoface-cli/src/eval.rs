@@ -8,13 +8,13 @@ use std::path::{Path, PathBuf};
 use anyhow::{Result, anyhow, bail};
 use clap::Args;
 use emoface::Emotion;
-use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
-use emoface_neural::LongAudio;
+use emoface::engine::Engine;
 use emoface_train::lipsync::{self, DataKind};
 use emoface_train::{Dataset, EvalReport, LipSyncReport, Performance, Scores};
 use serde::Serialize;
 
 use crate::dataset::{clip_bar, duration};
+use crate::engine::EngineSpec;
 
 /// `--model` value that names the weights-free engine.
 const ACOUSTIC: &str = "acoustic";
@@ -170,15 +170,8 @@ fn eval_dataset(args: &EvalArgs, models: &[PathBuf]) -> Result<()> {
 
 /// The weights-free engine for `acoustic`, the neural engine of a checkpoint otherwise.
 fn engine(model: &Path) -> Result<Box<dyn Engine>> {
-    if model == Path::new(ACOUSTIC) {
-        return Ok(Box::new(AcousticEngine::new(AcousticSettings::default())?));
-    }
-    crate::model::neural_engine(
-        model,
-        LongAudio::Auto,
-        emoface_neural::Precision::F32,
-        &emoface_neural::Device::Cpu,
-    )
+    let checkpoint = (model != Path::new(ACOUSTIC)).then_some(model);
+    Ok(EngineSpec::new(checkpoint, emoface_neural::Device::Cpu).build()?)
 }
 
 fn write_table(

@@ -8,13 +8,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use emoface::engine::{AcousticEngine, Engine};
-use emoface::live_link::LiveLinkSender;
-use emoface::stream::LiveStream;
+use emoface::audio::pcm::{PcmDecoder, PcmEncoding};
+use emoface::live::live_link::LiveLinkSender;
+use emoface::live::stream::LiveStream;
 use emoface::{EmotionLevel, EmotionTrack};
-use emoface_neural::{EmoFace, LongAudio, NeuralEngine, StreamSettings};
 use emoface_server::Limits;
 
+use crate::engine::{BoxedEngine, EngineSpec, StreamOverrides};
 use crate::model::{DeviceArg, PrecisionArg};
 use crate::post_args::PostArgs;
 
@@ -44,21 +44,17 @@ pub struct StreamModelArgs {
 
 impl StreamModelArgs {
     /// The neural engine when `--model` is given, else the weights-free one.
-    fn engine(&self) -> Result<Box<dyn Engine + Send + Sync>> {
-        let Some(path) = &self.model else {
-            return Ok(Box::new(AcousticEngine::default()));
-        };
-        let model = EmoFace::load_on(path, self.precision.into(), &self.device.device()?)
-            .with_context(|| format!("{}", path.display()))?;
-        let defaults = StreamSettings::for_precision(model.precision());
-        let settings = StreamSettings {
-            context_s: self.context_s.unwrap_or(defaults.context_s),
-            hop_frames: self.hop_frames.unwrap_or(defaults.hop_frames),
-            lookahead_s: self.lookahead_s.unwrap_or(defaults.lookahead_s),
-        };
-        Ok(Box::new(
-            NeuralEngine::new(model, LongAudio::Auto)?.with_stream_settings(settings)?,
-        ))
+    fn engine(&self) -> Result<BoxedEngine> {
+        EngineSpec {
+            precision: self.precision.into(),
+            stream: Some(StreamOverrides {
+                context_s: self.context_s,
+                hop_frames: self.hop_frames,
+                lookahead_s: self.lookahead_s,
+            }),
+            ..EngineSpec::new(self.model.as_deref(), self.device.device()?)
+        }
+        .build()
     }
 }
 
@@ -279,7 +275,7 @@ fn feed(
     if args.audio.as_os_str() == "-" {
         let mut stdin = std::io::stdin().lock();
         let mut bytes = vec![0u8; chunk * 2];
-        let mut odd: Option<u8> = None;
+        let mut pcm = PcmDecoder::new(PcmEncoding::S16);
         loop {
             let n = stdin
                 .read(&mut bytes)
@@ -287,18 +283,7 @@ fn feed(
             if n == 0 {
                 break;
             }
-            let mut data: Vec<u8> = odd
-                .take()
-                .into_iter()
-                .chain(bytes[..n].iter().copied())
-                .collect();
-            if data.len() % 2 == 1 {
-                odd = data.pop();
-            }
-            let samples: Vec<f32> = data
-                .chunks_exact(2)
-                .map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0)
-                .collect();
+            let samples = pcm.push(&bytes[..n]);
             if !emit_all(live.push(&samples)?)? {
                 return Ok(());
             }

@@ -2,6 +2,7 @@
 
 mod blink;
 mod dataset;
+mod engine;
 mod eval;
 mod live;
 mod model;
@@ -16,7 +17,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use emoface::Rig;
-use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
+use emoface::engine::AcousticSettings;
 use emoface::formats;
 use emoface::pipeline::{self, EmotionSpec};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -198,7 +199,7 @@ fn main() -> ExitCode {
         Command::Export(args) => outputs::export(args),
         Command::Preview(args) => outputs::preview(args),
         Command::Batch(args) => args.device().and_then(|device| {
-            outputs::batch(args, &|model| outputs::batch_engine(model, &device))
+            outputs::batch(args, &|model| outputs::batch_engine(model, device.clone()))
         }),
         Command::Controls => controls(),
         Command::Serve(args) => live::serve(args),
@@ -247,15 +248,12 @@ fn animate(args: AnimateArgs) -> Result<()> {
     .track(args.transition)?;
     let post = args.post.settings()?;
     if args.live_link.is_some() {
-        emoface::live_link::check_subject(&args.live_link_subject)?;
+        emoface::live::live_link::check_subject(&args.live_link_subject)?;
     }
-    let engine: Box<dyn Engine> = match model::engine(&args.model)? {
-        Some(neural) => neural,
-        None => Box::new(AcousticEngine::new(AcousticSettings {
-            lead_frames: args.lead_frames,
-            mouth_gain: args.mouth_gain,
-        })?),
-    };
+    let engine = args.model.engine(AcousticSettings {
+        lead_frames: args.lead_frames,
+        mouth_gain: args.mouth_gain,
+    })?;
     let speech = args.clip.load(&args.audio)?;
 
     let bar = (speech.duration_s() >= PROGRESS_MIN_S).then(|| {

@@ -1,13 +1,15 @@
 //! The neural engine's flags and commands: `animate --model`, `convert`, `inspect`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use emoface::engine::Engine;
-use emoface_neural::checkpoint::{self, Source, Weights};
+use emoface::engine::AcousticSettings;
+use emoface_neural::checkpoint::{self, Source};
 use emoface_neural::engine::DEFAULT_OVERLAP_S;
-use emoface_neural::{Decoder, Device, EmoFace, Form, LongAudio, NeuralEngine, Precision};
+use emoface_neural::{Decoder, Device, EmoFace, Form, LongAudio, Precision};
+
+use crate::engine::{BoxedEngine, EngineSpec, load};
 
 /// `animate` flags that select and tune the neural engine.
 #[derive(Args)]
@@ -69,47 +71,26 @@ impl From<PrecisionArg> for Precision {
     }
 }
 
-/// The neural engine when `--model` is given.
-pub fn engine(args: &ModelArgs) -> Result<Option<Box<dyn Engine>>> {
-    let Some(path) = &args.model else {
-        return Ok(None);
-    };
-    let long = match (args.exact, args.window_s) {
-        (true, _) => LongAudio::Exact,
-        (false, Some(window_s)) => LongAudio::Windowed {
-            window_s,
-            overlap_s: args.overlap_s,
-        },
-        (false, None) => LongAudio::Auto,
-    };
-    neural_engine(path, long, args.precision.into(), &args.device.device()?).map(Some)
-}
-
-/// The neural engine of a checkpoint: what `--model` means for `animate`, `eval` and `batch`.
-pub fn neural_engine(
-    path: &Path,
-    long: LongAudio,
-    precision: Precision,
-    device: &Device,
-) -> Result<Box<dyn Engine>> {
-    let weights = load(path)?.on(device);
-    let model = EmoFace::from_weights_with(&weights, precision)
-        .with_context(|| format!("{}", path.display()))?;
-    Ok(Box::new(NeuralEngine::new(model, long)?))
-}
-
-fn load(path: &Path) -> Result<Weights> {
-    let weights = checkpoint::load(path)?;
-    if let Source::Pth {
-        nested_key: Some(key),
-    } = &weights.source
-    {
-        eprintln!(
-            "note: {}: state_dict read from the key {key:?}",
-            path.display()
-        );
+impl ModelArgs {
+    /// The engine these flags ask for: the neural one with `--model`, else the weights-free one
+    /// with `acoustic`.
+    pub fn engine(&self, acoustic: AcousticSettings) -> Result<BoxedEngine> {
+        let long = match (self.exact, self.window_s) {
+            (true, _) => LongAudio::Exact,
+            (false, Some(window_s)) => LongAudio::Windowed {
+                window_s,
+                overlap_s: self.overlap_s,
+            },
+            (false, None) => LongAudio::Auto,
+        };
+        EngineSpec {
+            acoustic,
+            long,
+            precision: self.precision.into(),
+            ..EngineSpec::new(self.model.as_deref(), self.device.device()?)
+        }
+        .build()
     }
-    Ok(weights)
 }
 
 #[derive(Clone, Copy, ValueEnum)]

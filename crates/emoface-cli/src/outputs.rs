@@ -10,13 +10,14 @@ use clap::Args;
 use emoface::Animation;
 use emoface::audio::Speech;
 use emoface::batch::{self, EngineSource, Manifest, RunOptions, Shard, Summary};
-use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
+use emoface::engine::Engine;
 use emoface::exports::Export;
 use emoface::formats::{self, Format};
 use emoface::output::Output;
 use emoface::preview::{self, Preview, PreviewOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::engine::EngineSpec;
 use crate::post_args::PostArgs;
 
 /// How long a clip may be: reading stops there, with an error, before the rest is decoded.
@@ -336,18 +337,13 @@ fn print_summary(s: &Summary) {
 /// with a model (each worker loads a checkpoint once and keeps it for the rows that name it).
 pub fn batch_engine(
     model: Option<&Path>,
-    device: &emoface_neural::Device,
+    device: emoface_neural::Device,
 ) -> std::result::Result<Box<dyn Engine>, String> {
-    match model {
-        None => AcousticEngine::new(AcousticSettings::default())
-            .map(|e| Box::new(e) as Box<dyn Engine>)
-            .map_err(|e| e.to_string()),
-        Some(path) => crate::model::neural_engine(
-            path,
-            emoface_neural::LongAudio::Auto,
-            emoface_neural::Precision::F32,
-            device,
-        )
-        .map_err(|e| format!("{}: cannot load the neural engine: {e:#}", path.display())),
+    match EngineSpec::new(model, device).build() {
+        Ok(engine) => Ok(engine),
+        Err(e) => Err(match model {
+            None => e.to_string(),
+            Some(path) => format!("{}: cannot load the neural engine: {e:#}", path.display()),
+        }),
     }
 }

@@ -23,7 +23,8 @@ use axum::extract::{Query, State};
 use axum::http::StatusCode;
 use axum::response::Response;
 use emoface::EmotionLevel;
-use emoface::stream::LiveStream;
+use emoface::audio::pcm::{PcmDecoder, PcmEncoding};
+use emoface::live::stream::LiveStream;
 use serde::Deserialize;
 use serde_json::json;
 
@@ -56,15 +57,9 @@ pub(crate) struct StreamQuery {
     gaze: Option<bool>,
 }
 
-#[derive(Clone, Copy)]
-enum Encoding {
-    S16,
-    F32,
-}
-
 /// How a session's binary messages are to be read.
 struct Audio {
-    encoding: Encoding,
+    decoder: PcmDecoder,
     resampler: emoface::audio::StreamResampler,
 }
 
@@ -83,8 +78,8 @@ pub(crate) async fn upgrade(
     let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
     let emotion = emotion_track(q.emotion.as_deref(), None, q.transition)?;
     let encoding = match q.encoding.as_deref().unwrap_or("s16") {
-        "s16" => Encoding::S16,
-        "f32" => Encoding::F32,
+        "s16" => PcmEncoding::S16,
+        "f32" => PcmEncoding::F32,
         other => {
             return Err(ApiError::bad_request(format!(
                 "unknown encoding {other:?}: use s16 or f32"
@@ -117,7 +112,7 @@ pub(crate) async fn upgrade(
             emotion,
             post,
             Audio {
-                encoding,
+                decoder: PcmDecoder::new(encoding),
                 resampler,
             },
         )
@@ -176,26 +171,6 @@ async fn close(mut socket: WebSocket, code: u16) {
     let _ = tokio::time::timeout(CLOSE_WAIT, drain).await;
 }
 
-/// Decode little-endian PCM, keeping a partial sample for the next message. (The stream checks
-/// that the samples are finite and in range.)
-fn decode(encoding: Encoding, pending: &mut Vec<u8>, bytes: &[u8]) -> Vec<f32> {
-    pending.extend_from_slice(bytes);
-    let width = match encoding {
-        Encoding::S16 => 2,
-        Encoding::F32 => 4,
-    };
-    let whole = pending.len() / width * width;
-    let samples: Vec<f32> = pending[..whole]
-        .chunks_exact(width)
-        .map(|b| match encoding {
-            Encoding::S16 => f32::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0,
-            Encoding::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
-        })
-        .collect();
-    pending.drain(..whole);
-    samples
-}
-
 /// Engine work inside a session: the neural engine computes for tens of milliseconds a hop, so
 /// on a multi-threaded runtime the worker hands its other tasks on while it does.
 fn blocking<T>(work: impl FnOnce() -> T) -> T {
@@ -214,10 +189,14 @@ async fn run_session(
     post: &emoface::post::PostSettings,
     audio: Audio,
 ) -> Result<(), String> {
-    let rate = audio.resampler.rate();
+    let Audio {
+        mut decoder,
+        resampler,
+    } = audio;
+    let rate = resampler.rate();
     let mut live = LiveStream::new(state.engine.as_ref(), emotion, post)
         .map_err(|e| e.to_string())?
-        .with_resampler(audio.resampler);
+        .with_resampler(resampler);
     let ready = json!({
         "type": "ready",
         "fps": emoface::FPS,
@@ -229,7 +208,7 @@ async fn run_session(
         return Ok(());
     }
     let max_samples = (state.limits.max_clip_s * f64::from(rate)) as usize;
-    let (mut pending, mut received, mut sent, mut changes) = (Vec::new(), 0usize, 0usize, 0usize);
+    let (mut received, mut sent, mut changes) = (0usize, 0usize, 0usize);
     let idle = state.limits.idle_timeout;
     let mut last_audio = Instant::now();
     loop {
@@ -243,7 +222,7 @@ async fn run_session(
         };
         let frames = match message {
             Message::Binary(bytes) => {
-                let samples = decode(audio.encoding, &mut pending, &bytes);
+                let samples = decoder.push(&bytes);
                 if samples.is_empty() {
                     continue;
                 }

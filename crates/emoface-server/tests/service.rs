@@ -9,8 +9,8 @@ use std::time::Duration;
 
 use common::{Socket, connect, speech_bytes, start, start_with};
 use emoface::engine::{AcousticEngine, Engine};
+use emoface::live::stream::LiveStream;
 use emoface::post::{self, PostSettings};
-use emoface::stream::LiveStream;
 use emoface::{Emotion, EmotionTrack, Rig};
 use emoface_server::Limits;
 use emoface_server::client::{Reply, request};

@@ -6,8 +6,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use emoface::engine::{AcousticEngine, Engine};
+use emoface::live::stream::LiveStream;
 use emoface::post::PostSettings;
-use emoface::stream::LiveStream;
 use emoface::{Emotion, EmotionTrack};
 
 const CHUNK: usize = 160;

@@ -14,18 +14,28 @@ pub enum Error {
     #[error(transparent)]
     Export(#[from] crate::exports::ExportError),
     #[error(transparent)]
-    Format(#[from] crate::formats::FormatError),
+    Format(#[from] crate::output::formats::FormatError),
     #[error(transparent)]
     NonFinite(#[from] crate::animation::NonFiniteValue),
     #[error(transparent)]
     Output(#[from] crate::output::UnknownOutput),
     #[error(transparent)]
-    LiveLink(#[from] crate::live_link::LiveLinkError),
+    LiveLink(#[from] crate::live::live_link::LiveLinkError),
     #[error(transparent)]
     Post(#[from] crate::post::PostError),
+    #[cfg(feature = "preview")]
     #[error(transparent)]
     Preview(#[from] crate::preview::PreviewError),
 }
 
 /// Result with the library's [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// The message of a caught panic (`catch_unwind`'s payload), for the error that reports it.
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> &str {
+    payload
+        .downcast_ref::<&str>()
+        .copied()
+        .or_else(|| payload.downcast_ref::<String>().map(String::as_str))
+        .unwrap_or("no message")
+}

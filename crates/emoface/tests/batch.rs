@@ -71,7 +71,7 @@ fn manifest_problems_name_their_line() {
         (
             "b.csv",
             "audio,emotion,timeline\nx.wav,happy,0:sad\n",
-            "line 2: give an emotion or a timeline",
+            "line 2: give either an emotion or a timeline, not both",
         ),
         (
             "c.csv",

@@ -5,10 +5,10 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
 
-use emoface::arkit::{
-    self, EYE_PITCH_RAD_PER_WEIGHT, EYE_YAW_RAD_PER_WEIGHT, NAMES, ROTATION_NAMES,
-};
 use emoface::exports::arkit::LiveLinkFaceTake;
+use emoface::exports::arkit::mapping::{
+    self as arkit, EYE_PITCH_RAD_PER_WEIGHT, EYE_YAW_RAD_PER_WEIGHT, NAMES, ROTATION_NAMES,
+};
 use emoface::exports::{self, Export, ExportError};
 use emoface::{Animation, CONTROL_COUNT, Frame, Rig};
 

@@ -13,10 +13,10 @@ use std::sync::atomic::AtomicBool;
 use emoface::audio::{self, AudioError, DecodeLimits, MAX_SAMPLE, Speech};
 use emoface::engine::{AcousticEngine, Engine};
 use emoface::formats::{self, Format};
+use emoface::live::stream::LiveStream;
 use emoface::output::Output;
 use emoface::post::{self, GazeSettings, PostSettings, SavgolSettings};
 use emoface::preview::PreviewOptions;
-use emoface::stream::LiveStream;
 use emoface::{Animation, CONTROL_COUNT, Emotion};
 use support::flac::constant_flac;
 

@@ -24,7 +24,7 @@
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
-use emoface::live_link::LiveLinkSender;
+use emoface::live::live_link::LiveLinkSender;
 use emoface::{CONTROL_COUNT, Frame, Rig};
 
 /// `EARFaceBlendShape` positions used here.

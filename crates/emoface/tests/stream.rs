@@ -7,8 +7,8 @@ use std::path::Path;
 use emoface::animation::{Animation, FPS, Frame};
 use emoface::audio::{self, Speech, frame_count};
 use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
+use emoface::live::stream::LiveStream;
 use emoface::post::{self, GazeSettings, PostSettings, PostStream, SavgolSettings};
-use emoface::stream::LiveStream;
 use emoface::{Emotion, EmotionLevel, EmotionTrack, Rig};
 
 fn speech() -> Speech {

@@ -4,7 +4,6 @@
 //! [`super::opus`]. An MP4 track's edit list, which symphonia does not apply, is read first and
 //! applied by the sink ([`super::mp4_edits`]).
 
-use std::any::Any;
 use std::cell::Cell;
 use std::collections::HashMap;
 use std::fs::File;
@@ -28,6 +27,7 @@ use symphonia::core::meta::MetadataOptions;
 use super::mp4_edits::{self, Edit};
 use super::sink::{MonoSink, Output};
 use super::{AudioError, DecodeLimits, Speech, Truncation};
+use crate::error::panic_message;
 
 /// Longest packet of any codec here (FLAC's largest block); a damaged packet claiming more is not
 /// believed when its length is filled with silence.
@@ -322,13 +322,4 @@ fn quiet_decoder_panics() {
             }
         }));
     });
-}
-
-/// The text of a panic, which is a `&str` or a `String` for every `panic!` with a message.
-fn panic_message(payload: &(dyn Any + Send)) -> &str {
-    payload
-        .downcast_ref::<&str>()
-        .copied()
-        .or_else(|| payload.downcast_ref::<String>().map(String::as_str))
-        .unwrap_or("no message")
 }

@@ -44,6 +44,7 @@
 mod decode;
 mod mp4_edits;
 mod opus;
+pub mod pcm;
 mod resample;
 mod sink;
 

@@ -168,7 +168,7 @@ pub fn post_settings_json(fit: &LogNormalFit) -> Result<String> {
 
 /// Write [`post_settings_json`] to `path`, atomically.
 pub fn write_post_settings(path: &Path, fit: &LogNormalFit) -> Result<()> {
-    crate::formats::write_atomically(path, post_settings_json(fit)?.as_bytes())?;
+    crate::output::formats::write_atomically(path, post_settings_json(fit)?.as_bytes())?;
     Ok(())
 }
 

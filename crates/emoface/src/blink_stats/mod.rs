@@ -66,9 +66,9 @@ pub enum BlinkStatsError {
     #[error("{0}")]
     Input(String),
     #[error("cannot draw the plot: {0}")]
-    Plot(String),
+    Plot(#[from] crate::plot::PlotError),
     #[error(transparent)]
-    Write(#[from] crate::formats::FormatError),
+    Write(#[from] crate::output::formats::FormatError),
     #[error(transparent)]
     Post(#[from] crate::post::PostError),
 }

@@ -1,19 +1,14 @@
-//! PNG figures, drawn with plotters' bitmap backend and an embedded DejaVu Sans: nothing depends on
-//! system fonts or libraries. [`render_png`] is the general part (draw on an in-memory canvas, get PNG
-//! bytes); [`rate_histogram_png`] is the paper's blink-rate figure.
+//! The paper's blink-rate figure ([`rate_histogram_png`]), drawn through [`crate::plot`].
 
 use std::error::Error;
 use std::path::Path;
-use std::sync::OnceLock;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use super::Result;
 use super::fit::{LogNormalFit, log_normal_pdf};
-use super::{BlinkStatsError, Result};
-
-/// Family name under which the embedded font is registered; plotters' `FontFamily::SansSerif`.
-const FONT: &str = "sans-serif";
+use crate::plot::{self, FONT};
 
 /// Width of a histogram bin, blinks per minute...
 const BIN_WIDTH: f64 = 5.0;
@@ -23,43 +18,14 @@ const MAX_BINS: usize = 100;
 /// Size of the blink-rate figure, pixels.
 const HISTOGRAM_SIZE: (u32, u32) = (900, 560);
 
-/// Register the embedded font with plotters, once per process.
-fn register_font() -> Result<()> {
-    static REGISTERED: OnceLock<bool> = OnceLock::new();
-    let ok = *REGISTERED.get_or_init(|| {
-        plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok()
-    });
-    if ok {
-        Ok(())
-    } else {
-        Err(BlinkStatsError::Plot(
-            "the embedded font cannot be loaded".into(),
-        ))
-    }
-}
-
-/// Draw a `width` x `height` picture on a white canvas with `draw`, and encode it as PNG.
+/// [`crate::plot::render_png`] with this module's error, kept for emoface-train's loss plot until it
+/// draws through [`crate::plot`] (issue 20).
 pub fn render_png(
     width: u32,
     height: u32,
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> std::result::Result<(), Box<dyn Error>>,
 ) -> Result<Vec<u8>> {
-    register_font()?;
-    let plot_error = |e: &dyn Error| BlinkStatsError::Plot(e.to_string());
-    let mut rgb = vec![255u8; width as usize * height as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
-        draw(&root).map_err(|e| plot_error(e.as_ref()))?;
-        root.present().map_err(|e| plot_error(&e))?;
-    }
-    let mut png_bytes = Vec::new();
-    let mut encoder = png::Encoder::new(&mut png_bytes, width, height);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().map_err(|e| plot_error(&e))?;
-    writer.write_image_data(&rgb).map_err(|e| plot_error(&e))?;
-    writer.finish().map_err(|e| plot_error(&e))?;
-    Ok(png_bytes)
+    Ok(plot::render_png(width, height, draw)?)
 }
 
 /// The paper's figure: histogram of the fitted rates, normalised to a density, with the fitted
@@ -90,7 +56,7 @@ pub fn rate_histogram_png(fit: &LogNormalFit) -> Result<Vec<u8>> {
         * 1.12;
 
     let (width, height) = HISTOGRAM_SIZE;
-    render_png(width, height, |root| {
+    Ok(plot::render_png(width, height, |root| {
         root.fill(&WHITE)?;
         let mut chart = ChartBuilder::on(root)
             .caption(
@@ -152,11 +118,11 @@ pub fn rate_histogram_png(fit: &LogNormalFit) -> Result<Vec<u8>> {
             .label_font((FONT, 15))
             .draw()?;
         Ok(())
-    })
+    })?)
 }
 
 /// Write [`rate_histogram_png`] to `path`, atomically.
 pub fn write_rate_histogram(path: &Path, fit: &LogNormalFit) -> Result<()> {
-    crate::formats::write_atomically(path, &rate_histogram_png(fit)?)?;
+    crate::output::formats::write_atomically(path, &rate_histogram_png(fit)?)?;
     Ok(())
 }

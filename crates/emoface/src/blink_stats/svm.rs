@@ -168,7 +168,7 @@ impl SvmModel {
     pub fn save(&self, path: &Path) -> Result<()> {
         // Plain numbers and strings: serialising cannot fail.
         let json = serde_json::to_string_pretty(self).unwrap_or_default();
-        crate::formats::write_atomically(path, format!("{json}\n").as_bytes())?;
+        crate::output::formats::write_atomically(path, format!("{json}\n").as_bytes())?;
         Ok(())
     }
 }

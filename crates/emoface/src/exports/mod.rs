@@ -10,7 +10,7 @@
 //! | ARKit JSON | `.arkit.json` | the same values with their names and the frame rate |
 //!
 //! Maya and Unreal get one curve per real attribute ([`Rig::attribute_columns`]: for the duplicated
-//! tongue-tip names the later column wins). ARKit values come from [`crate::arkit`], the mapping the
+//! tongue-tip names the later column wins). ARKit values come from [`crate::exports::arkit::mapping`], the mapping the
 //! Live Link output uses. Keys land on whole 60 fps frames when the animation is at 60 fps; an
 //! animation at another rate keeps its times (Maya frames `i * 60 / fps`).
 //!
@@ -28,7 +28,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use crate::animation::Animation;
-use crate::formats::{self, FormatError};
+use crate::output::formats::{self, FormatError};
 use crate::rig::Rig;
 
 /// An export format.

@@ -8,7 +8,7 @@ use plotters::prelude::*;
 use super::PreviewError;
 use crate::animation::Animation;
 use crate::audio::{SAMPLE_RATE, Speech};
-use crate::blink_stats::render_png;
+use crate::plot::{FONT, render_png};
 use crate::rig::Rig;
 
 /// A panel of curves: a title and (label, control, colour) per curve.
@@ -129,7 +129,7 @@ pub fn png_bytes(anim: &Animation, speech: Option<&Speech>) -> Result<Vec<u8>, P
         footer.draw(&Text::new(
             "time (s)",
             (WIDTH as i32 / 2 - 30, 8),
-            ("sans-serif", 16),
+            (FONT, 16),
         ))?;
         let areas = body.split_evenly((panels, 1));
         let mut areas = areas.iter();
@@ -145,13 +145,13 @@ pub fn png_bytes(anim: &Animation, speech: Option<&Speech>) -> Result<Vec<u8>, P
                 .margin(6)
                 .x_label_area_size(22)
                 .y_label_area_size(60)
-                .caption("speech", ("sans-serif", 16))
+                .caption("speech", (FONT, 16))
                 .build_cartesian_2d(0.0..duration, -1.0f64..1.0f64)?;
             chart
                 .configure_mesh()
                 .disable_mesh()
                 .y_labels(3)
-                .label_style(("sans-serif", 12))
+                .label_style((FONT, 12))
                 .draw()?;
             let n = env.len() as f64;
             chart.draw_series(env.iter().enumerate().map(|(i, &(lo, hi))| {
@@ -168,14 +168,14 @@ pub fn png_bytes(anim: &Animation, speech: Option<&Speech>) -> Result<Vec<u8>, P
                 .margin(6)
                 .x_label_area_size(22)
                 .y_label_area_size(60)
-                .caption(panel.title, ("sans-serif", 16))
+                .caption(panel.title, (FONT, 16))
                 .build_cartesian_2d(0.0..duration, f64::from(lo)..f64::from(hi))?;
             chart
                 .configure_mesh()
                 .x_labels(12)
                 .y_labels(4)
                 .light_line_style(RGBColor(235, 235, 235))
-                .label_style(("sans-serif", 12))
+                .label_style((FONT, 12))
                 .draw()?;
             for &(label, control, colour) in panel.curves {
                 let c = rig.column(control);
@@ -198,7 +198,7 @@ pub fn png_bytes(anim: &Animation, speech: Option<&Speech>) -> Result<Vec<u8>, P
                 .position(SeriesLabelPosition::UpperRight)
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK.mix(0.3))
-                .label_font(("sans-serif", 12))
+                .label_font((FONT, 12))
                 .draw()?;
         }
         Ok(())

@@ -22,7 +22,7 @@ use thiserror::Error;
 use crate::animation::Animation;
 use crate::audio::{SAMPLE_RATE, Speech};
 use crate::exports::has_extension;
-use crate::formats::{self, FormatError};
+use crate::output::formats::{self, FormatError};
 
 pub use face::{DESIGN_HEIGHT, DESIGN_WIDTH};
 
@@ -64,13 +64,7 @@ pub enum PreviewError {
     Write(#[from] FormatError),
 }
 
-/// Settings of the pictures.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct PreviewOptions {
-    /// Width of the face in GIF and MP4 previews, pixels (the height follows the face's proportions);
-    /// `None` picks 360 for GIF, 720 for MP4.
-    pub face_width: Option<u32>,
-}
+pub use crate::output::PreviewOptions;
 
 impl Preview {
     /// Every preview, in documentation order.
@@ -124,13 +118,7 @@ pub fn write_file(
         Preview::FaceGif => gif::gif_bytes(anim, options.face_width.unwrap_or(360))?,
         Preview::Html => html::html_string(anim, speech).into_bytes(),
         Preview::FaceMp4 => {
-            return mp4::write_mp4(
-                anim,
-                speech,
-                path,
-                options.face_width.unwrap_or(720),
-                formats::TEMP_PREFIX,
-            );
+            return mp4::write_mp4(anim, speech, path, options.face_width.unwrap_or(720));
         }
     };
     formats::write_atomically(path, &bytes)?;

@@ -13,7 +13,8 @@ use super::face;
 use super::{PreviewError, face_size, wav_bytes};
 use crate::animation::Animation;
 use crate::audio::Speech;
-use crate::formats::{FormatError, TempOutput};
+use crate::output::atomic::TempOutput;
+use crate::output::formats::FormatError;
 
 /// Fail with [`PreviewError::NoFfmpeg`] unless ffmpeg can be run: a caller can check before long work.
 pub fn check_ffmpeg() -> Result<(), PreviewError> {
@@ -49,16 +50,14 @@ pub fn write_mp4(
     speech: Option<&Speech>,
     path: &Path,
     width: u32,
-    temp_prefix: &str,
 ) -> Result<(), PreviewError> {
     let codec = video_codec()?;
     // Even sizes: yuv420p halves both dimensions for colour.
     let (w, h) = face_size(width + width % 2)?;
-    let tmp = TempOutput::beside(path, temp_prefix, ".tmp").map_err(|e| write_error(path, e))?;
+    let tmp = TempOutput::beside(path, ".tmp").map_err(|e| write_error(path, e))?;
     let wav = match speech {
         Some(s) => {
-            let mut f = TempOutput::beside(path, temp_prefix, ".wav.tmp")
-                .map_err(|e| write_error(path, e))?;
+            let mut f = TempOutput::beside(path, ".wav.tmp").map_err(|e| write_error(path, e))?;
             let file = f.file();
             file.write_all(&wav_bytes(s))
                 .and_then(|()| file.flush())

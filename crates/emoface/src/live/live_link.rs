@@ -14,7 +14,7 @@
 //! | values | u8 count (61), then 61 f32 big-endian: the 52 ARKit blendshapes in `EARFaceBlendShape` order, head yaw, pitch, roll, left eye yaw, pitch, roll, right eye yaw, pitch, roll |
 //!
 //! Unreal drops a packet whose version is not 6 or whose count is not 61. The 61 values come from
-//! [`crate::arkit::live_link_values`], the mapping of the ARKit exports, in the app's conventions.
+//! [`crate::exports::arkit::mapping::live_link_values`], the mapping of the ARKit exports, in the app's conventions.
 //!
 //! # Frame time
 //! As the app does, a packet carries the time of day on the local clock, counted in frames of the
@@ -30,7 +30,7 @@ use chrono::Timelike;
 use thiserror::Error;
 
 use crate::animation::{FPS, Frame};
-use crate::arkit;
+use crate::exports::arkit::mapping as arkit;
 
 /// Protocol version of the packets written here (`BLEND_SHAPE_PACKET_VER`).
 pub const VERSION: u8 = 6;

@@ -1,4 +1,4 @@
-//! ARKit blendshape weights and head/eye rotations, per frame, through [`crate::arkit`]; and the reader
+//! ARKit blendshape weights and head/eye rotations, per frame, through [`mapping`]; and the reader
 //! of the Live Link Face app's takes.
 //!
 //! - `.arkit.csv`: a Live Link Face take, as the app writes it, so that tools which import takes load
@@ -21,9 +21,11 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::animation::Animation;
-use crate::arkit::{self, NAMES, ROTATION_NAMES};
-use crate::formats::{self, FormatError, content_lines, parse_error, parse_value};
-use crate::live_link::VALUE_COUNT;
+pub mod mapping;
+
+use self::mapping::{self as arkit, NAMES, ROTATION_NAMES};
+use crate::live::live_link::VALUE_COUNT;
+use crate::output::formats::{self, FormatError, content_lines, parse_error, parse_value};
 
 /// The take's columns after `Timecode` and `BlendshapeCount`, as indices into
 /// [`arkit::live_link_values`]: Apple's order with `JawRight`/`JawLeft` and `MouthRight`/`MouthLeft`
