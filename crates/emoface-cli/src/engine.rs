@@ -1,11 +1,16 @@
 //! The one place the command builds an engine: the weights-free engine, or the neural network of a
-//! checkpoint, for every subcommand that animates (`animate`, `batch`, `eval`, `serve`, `live`).
+//! checkpoint, for every subcommand that animates (`animate`, `batch`, `eval`, `serve`, `live`),
+//! and the flags that choose it.
 
 use std::path::Path;
 
+use std::path::PathBuf;
+
 use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
 use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
 use emoface_neural::checkpoint::{self, Source, Weights};
+use emoface_neural::engine::DEFAULT_OVERLAP_S;
 use emoface_neural::{Device, EmoFace, LongAudio, NeuralEngine, Precision, StreamSettings};
 
 /// An engine for the commands that animate.
@@ -87,4 +92,126 @@ pub fn load(path: &Path) -> Result<Weights> {
         );
     }
     Ok(weights)
+}
+
+/// `animate` flags that select and tune the neural engine.
+#[derive(Args)]
+pub struct ModelArgs {
+    /// EmoFace checkpoint (.pth from the reference code, or .safetensors from `emoface convert`):
+    /// runs the neural network instead of the weights-free engine.
+    #[arg(long, value_name = "MODEL")]
+    model: Option<PathBuf>,
+    /// Run the whole clip in one pass however long it is (default: whole clip up to 60 s, windows
+    /// beyond).
+    #[arg(long, requires = "model", conflicts_with = "window_s")]
+    exact: bool,
+    /// Run in overlapping windows of this many seconds, cross-faded (default for clips over 60 s: 20).
+    #[arg(long, requires = "model", value_name = "SECONDS")]
+    window_s: Option<f64>,
+    /// Overlap of consecutive windows, in seconds.
+    #[arg(long, requires = "window_s", default_value_t = DEFAULT_OVERLAP_S, value_name = "SECONDS")]
+    overlap_s: f64,
+    /// Arithmetic of the weight products: exact f32, or bf16 on Intel AMX (about twice as fast
+    /// here, within about 0.02 of f32; see the README).
+    #[arg(long, requires = "model", value_enum, default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+    #[command(flatten)]
+    device: DeviceArg,
+}
+
+/// `--device`, for the commands that run the neural engine.
+#[derive(Args)]
+pub struct DeviceArg {
+    /// Where the network runs: cpu, or cuda (cuda:N for device N) in a build with `--features
+    /// cuda`, in f32.
+    #[arg(
+        long = "device",
+        requires = "model",
+        default_value = "cpu",
+        value_name = "DEVICE"
+    )]
+    name: String,
+}
+
+impl DeviceArg {
+    pub fn device(&self) -> Result<Device> {
+        Ok(emoface_neural::parse_device(&self.name)?)
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum PrecisionArg {
+    F32,
+    Bf16,
+}
+
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Self {
+        match p {
+            PrecisionArg::F32 => Precision::F32,
+            PrecisionArg::Bf16 => Precision::Bf16,
+        }
+    }
+}
+
+impl ModelArgs {
+    /// The engine these flags ask for: the neural one with `--model`, else the weights-free one
+    /// with `acoustic`.
+    pub fn engine(&self, acoustic: AcousticSettings) -> Result<BoxedEngine> {
+        let long = match (self.exact, self.window_s) {
+            (true, _) => LongAudio::Exact,
+            (false, Some(window_s)) => LongAudio::Windowed {
+                window_s,
+                overlap_s: self.overlap_s,
+            },
+            (false, None) => LongAudio::Auto,
+        };
+        EngineSpec {
+            acoustic,
+            long,
+            precision: self.precision.into(),
+            ..EngineSpec::new(self.model.as_deref(), self.device.device()?)
+        }
+        .build()
+    }
+}
+
+/// `serve` and `live` flags that select the neural engine and set its stream.
+#[derive(Args)]
+pub struct StreamModelArgs {
+    /// EmoFace checkpoint (.pth or .safetensors): stream the neural network instead of the
+    /// weights-free engine.
+    #[arg(long, value_name = "MODEL")]
+    model: Option<PathBuf>,
+    /// Arithmetic of the weight products. On 2 cores f32 keeps up at its default hop; bf16
+    /// (Intel AMX) is about twice as fast, enough for shorter hops.
+    #[arg(long, requires = "model", value_enum, default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+    /// Seconds of audio in each window of the neural stream [default: 1].
+    #[arg(long, requires = "model", value_name = "SECONDS")]
+    context_s: Option<f64>,
+    /// Frames the neural stream makes per window (60 fps) [default: 6 in bf16, 15 in f32].
+    #[arg(long, requires = "model", value_name = "FRAMES")]
+    hop_frames: Option<usize>,
+    /// Seconds of audio past a hop's last frame that its window waits for [default: 0].
+    #[arg(long, requires = "model", value_name = "SECONDS")]
+    lookahead_s: Option<f64>,
+    #[command(flatten)]
+    device: DeviceArg,
+}
+
+impl StreamModelArgs {
+    /// The neural engine when `--model` is given, else the weights-free one.
+    pub fn engine(&self) -> Result<BoxedEngine> {
+        EngineSpec {
+            precision: self.precision.into(),
+            stream: Some(StreamOverrides {
+                context_s: self.context_s,
+                hop_frames: self.hop_frames,
+                lookahead_s: self.lookahead_s,
+            }),
+            ..EngineSpec::new(self.model.as_deref(), self.device.device()?)
+        }
+        .build()
+    }
 }

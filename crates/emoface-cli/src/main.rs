@@ -1,28 +1,21 @@
-//! `emoface`: the command-line shell over the emoface library.
+//! `emoface`: the command-line shell over the emoface library. This file parses the command line
+//! and hands each subcommand to its file in `commands/`; the flags several share (the engine, the
+//! clip, the post-processing, the output file) have a file each beside it.
 
-mod blink;
-mod dataset;
+mod clip;
+mod commands;
 mod engine;
-mod eval;
-mod live;
-mod model;
-mod outputs;
+mod output;
 mod post_args;
-mod train;
 
-use std::io::Write as _;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
-use clap::{Args, Parser, Subcommand};
-use emoface::Rig;
-use emoface::engine::AcousticSettings;
-use emoface::formats;
-use emoface::pipeline::{self, EmotionSpec};
-use indicatif::{ProgressBar, ProgressStyle};
+use clap::{Parser, Subcommand};
 
-use post_args::PostArgs;
+use commands::{
+    animate, batch, blink, controls, convert, dataset, eval, export, inspect, live, post, preview,
+    serve, train,
+};
 
 /// Speech in, emotional MetaHuman face animation out.
 ///
@@ -54,12 +47,12 @@ enum Command {
     /// export` and `emoface preview` are written by their extensions too (previews with the speech).
     /// Then the post-processing of the paper runs:
     /// Savitzky-Golay smoothing, blinks and gaze (each can be turned off or tuned).
-    Animate(AnimateArgs),
+    Animate(animate::AnimateArgs),
     /// Apply the post-processing (smoothing, blinks, gaze) to an existing animation file.
     ///
     /// Reads and writes any of the formats (.txt, .csv, .json; `-o -` for the reference format on
     /// standard output), e.g. `emoface post raw.txt --no-gaze -o final.csv`.
-    Post(PostCommandArgs),
+    Post(post::PostCommandArgs),
     /// Measure blink behaviour from face landmarks and fit the blink controller's distribution.
     #[command(subcommand)]
     Blink(blink::BlinkCommand),
@@ -71,13 +64,13 @@ enum Command {
     /// Python script that keys the face board, .ue.csv an Unreal CurveTable, .arkit.csv a Live Link
     /// Face take and .arkit.json the 52 ARKit blendshapes with head and eye rotations. `animate` and
     /// `post` write them too, by the same extensions.
-    Export(outputs::ExportArgs),
+    Export(export::ExportArgs),
     /// Draw an animation: `emoface preview anim.txt --audio speech.wav -o face.html`.
     ///
     /// .png plots the main control curves under the waveform, .gif and .mp4 show a drawn face moved by
     /// the controls (MP4 with the speech, through ffmpeg), .html is a self-contained player of the face
     /// and the curves in sync with the speech.
-    Preview(outputs::PreviewArgs),
+    Preview(preview::PreviewArgs),
     /// Animate many clips from a manifest, in parallel: `emoface batch clips.csv -o out/`.
     ///
     /// The manifest (CSV with a header, or JSON Lines) has a row per clip: audio (required), emotion or
@@ -85,19 +78,19 @@ enum Command {
     /// outputs all exist are skipped, so a run that was stopped goes on where it was; --shard I/N splits
     /// a manifest across machines. A summary (items, failures with reasons, hours of speech,
     /// throughput) is printed and written to DIR/batch-summary.json.
-    Batch(outputs::BatchArgs),
+    Batch(batch::BatchArgs),
     /// List the 174 controls in column order with their region and range.
     Controls,
     /// Serve emoface over HTTP (POST /v1/animate) and WebSocket (/v1/stream); see docs/openapi.yaml.
-    Serve(live::ServeArgs),
+    Serve(serve::ServeArgs),
     /// Stream a clip or live microphone audio through the streaming engine to Unreal over Live Link:
     /// `emoface live speech.wav --emotion happy --live-link 127.0.0.1:11111`.
     Live(live::LiveArgs),
     /// Check an EmoFace checkpoint and write it as safetensors with its form and sizes:
     /// `emoface convert emoface.pth emoface.safetensors`.
-    Convert(model::ConvertArgs),
+    Convert(convert::ConvertArgs),
     /// Show a checkpoint's format, form, sizes and parameter count.
-    Inspect(model::InspectArgs),
+    Inspect(inspect::InspectArgs),
     /// Check a dataset of speech clips with their controls: `emoface dataset check DATA`.
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
@@ -127,85 +120,22 @@ enum Command {
     Train(Box<train::TrainArgs>),
 }
 
-#[derive(Args)]
-struct AnimateArgs {
-    /// Speech clip or video (WAV, AIFF, CAF, FLAC, MP1/MP2/MP3, Ogg, Opus, M4A, MP4, MOV, MKV, WebM).
-    audio: PathBuf,
-    /// Emotion for the whole clip: angry, disgust, fear, happy, neutral, sad, surprise, or an id 0-6,
-    /// optionally with an intensity from 0 to 1: `happy:0.6`.
-    #[arg(
-        short,
-        long,
-        default_value = "neutral",
-        conflicts_with = "emotion_timeline"
-    )]
-    emotion: String,
-    /// Emotion changes over time: `time:emotion[:intensity]` keys, e.g. `0:neutral,1.5:happy:0.8,4:sad`.
-    /// Each change fades in over --transition seconds from its key's time.
-    #[arg(long, value_name = "KEYS")]
-    emotion_timeline: Option<String>,
-    /// Length of the fade between timeline keys, in seconds.
-    #[arg(long, default_value_t = emoface::emotion::DEFAULT_TRANSITION_S, value_name = "SECONDS")]
-    transition: f64,
-    /// Output file: .txt, .csv, .json (animation), .anim, .atom, .py, .ue.csv, .arkit.csv,
-    /// .arkit.json (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on
-    /// standard output.
-    #[arg(short, long, value_name = "OUT", required_unless_present = "live_link")]
-    output: Option<PathBuf>,
-    /// Frames the mouth moves earlier than the timing it learned from real performances
-    /// (weights-free engine; each adds 17 ms of look-ahead).
-    #[arg(long, default_value_t = AcousticSettings::default().lead_frames, value_name = "FRAMES")]
-    lead_frames: usize,
-    /// Scale of speech motion (weights-free engine); 1 is as designed.
-    #[arg(long, default_value_t = AcousticSettings::default().mouth_gain, value_name = "GAIN")]
-    mouth_gain: f32,
-    /// Also play the animation in real time to a Live Link Face receiver (Unreal's Live Link source),
-    /// e.g. 127.0.0.1:11111; -o may then be left out.
-    #[arg(long, value_name = "ADDR")]
-    live_link: Option<std::net::SocketAddr>,
-    /// Subject name Unreal shows for the Live Link source.
-    #[arg(long, default_value = "emoface", value_name = "NAME")]
-    live_link_subject: String,
-    #[command(flatten)]
-    clip: outputs::ClipArgs,
-    #[command(flatten)]
-    model: model::ModelArgs,
-    #[command(flatten)]
-    post: PostArgs,
-}
-
-#[derive(Args)]
-struct PostCommandArgs {
-    /// Animation file to process (.txt, .csv or .json).
-    input: PathBuf,
-    /// Output file: .txt, .csv, .json (animation), .anim, .atom, .py, .ue.csv, .arkit.csv,
-    /// .arkit.json (exports), .png, .gif, .mp4, .html (previews), or - for the reference format on
-    /// standard output.
-    #[arg(short, long, value_name = "OUT")]
-    output: PathBuf,
-    #[command(flatten)]
-    post: PostArgs,
-}
-
-/// Clips at least this long get a progress bar.
-const PROGRESS_MIN_S: f64 = 20.0;
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Animate(args) => animate(args),
-        Command::Post(args) => post(args),
+        Command::Animate(args) => animate::run(args),
+        Command::Post(args) => post::run(args),
         Command::Blink(cmd) => blink::run(cmd),
-        Command::Export(args) => outputs::export(args),
-        Command::Preview(args) => outputs::preview(args),
+        Command::Export(args) => export::export(args),
+        Command::Preview(args) => preview::preview(args),
         Command::Batch(args) => args.device().and_then(|device| {
-            outputs::batch(args, &|model| outputs::batch_engine(model, device.clone()))
+            batch::batch(args, &|model| batch::batch_engine(model, device.clone()))
         }),
-        Command::Controls => controls(),
-        Command::Serve(args) => live::serve(args),
+        Command::Controls => controls::run(),
+        Command::Serve(args) => serve::serve(args),
         Command::Live(args) => live::live(args),
-        Command::Convert(args) => model::convert(args),
-        Command::Inspect(args) => model::inspect(args),
+        Command::Convert(args) => convert::convert(args),
+        Command::Inspect(args) => inspect::inspect(args),
         Command::Dataset(cmd) => dataset::run(cmd),
         Command::Eval(args) => eval::eval(args),
         Command::Train(args) => train::run(*args),
@@ -232,79 +162,4 @@ fn one_line(e: &anyhow::Error) -> String {
         }
     }
     line
-}
-
-fn animate(args: AnimateArgs) -> Result<()> {
-    let format = args
-        .output
-        .as_deref()
-        .map(outputs::output_kind)
-        .transpose()?;
-    // --emotion has a default, so a timeline, when given, is what was asked for.
-    let emotion = match &args.emotion_timeline {
-        Some(keys) => EmotionSpec::Timeline(keys.clone()),
-        None => EmotionSpec::Constant(args.emotion.clone()),
-    }
-    .track(args.transition)?;
-    let post = args.post.settings()?;
-    if args.live_link.is_some() {
-        emoface::live::live_link::check_subject(&args.live_link_subject)?;
-    }
-    let engine = args.model.engine(AcousticSettings {
-        lead_frames: args.lead_frames,
-        mouth_gain: args.mouth_gain,
-    })?;
-    let speech = args.clip.load(&args.audio)?;
-
-    let bar = (speech.duration_s() >= PROGRESS_MIN_S).then(|| {
-        let bar = ProgressBar::new(speech.frame_count() as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames ({eta})")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        bar.set_message(format!("animating {:.0} s", speech.duration_s()));
-        bar
-    });
-    let mut report = |done: usize, _total: usize| {
-        if let Some(bar) = &bar {
-            bar.set_position(done as u64);
-        }
-    };
-    let anim =
-        pipeline::animate_with_progress(engine.as_ref(), &speech, &emotion, &post, &mut report);
-    if let Some(bar) = bar {
-        bar.finish_and_clear();
-    }
-    let anim = anim?;
-    if let (Some(path), Some(format)) = (&args.output, format) {
-        outputs::write_output(&anim, Some(&speech), path, format)?;
-    }
-    if let Some(addr) = args.live_link {
-        live::play(&anim, addr, &args.live_link_subject)?;
-    }
-    Ok(())
-}
-
-fn post(args: PostCommandArgs) -> Result<()> {
-    let format = outputs::output_kind(&args.output)?;
-    let settings = args.post.settings()?;
-    let mut anim = formats::read_file(&args.input)?;
-    emoface::post::apply(&mut anim, &settings)?;
-    outputs::write_output(&anim, None, &args.output, format)
-}
-
-fn controls() -> Result<()> {
-    let mut out = std::io::stdout().lock();
-    for c in Rig::metahuman().controls() {
-        writeln!(
-            out,
-            "{:3}  {:<48} {:<5} {:>4}..{}",
-            c.index,
-            c.name,
-            c.region.name(),
-            c.min,
-            c.max
-        )?;
-    }
-    Ok(())
 }

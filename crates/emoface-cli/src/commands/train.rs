@@ -8,7 +8,7 @@ use emoface_neural::{Decoder, EmoFaceConfig, Form, Regularisation};
 use emoface_train::train::{self, BEST, Event, LAST, LOSS_PNG, METRICS, Resume, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::model::FormArg;
+use super::convert::FormArg;
 
 /// Flags that fix a run; `--resume` takes them from the run's state instead.
 const RUN_FLAGS: [&str; 27] = [

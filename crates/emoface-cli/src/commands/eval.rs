@@ -13,7 +13,7 @@ use emoface_train::lipsync::{self, DataKind};
 use emoface_train::{Dataset, EvalReport, LipSyncReport, Performance, Scores};
 use serde::Serialize;
 
-use crate::dataset::{clip_bar, duration};
+use super::dataset::{clip_bar, duration};
 use crate::engine::EngineSpec;
 
 /// `--model` value that names the weights-free engine.

@@ -1,4 +1,5 @@
-//! `emoface serve` and `emoface live`: the service, and live streaming to Unreal over Live Link.
+//! `emoface live`: live streaming to Unreal over Live Link; and the playing of a finished
+//! animation there, for `animate --live-link`.
 
 use std::io::Read;
 use std::net::SocketAddr;
@@ -12,140 +13,9 @@ use emoface::audio::pcm::{PcmDecoder, PcmEncoding};
 use emoface::live::live_link::LiveLinkSender;
 use emoface::live::stream::LiveStream;
 use emoface::{EmotionLevel, EmotionTrack};
-use emoface_server::Limits;
 
-use crate::engine::{BoxedEngine, EngineSpec, StreamOverrides};
-use crate::model::{DeviceArg, PrecisionArg};
+use crate::engine::StreamModelArgs;
 use crate::post_args::PostArgs;
-
-/// `serve` and `live` flags that select the neural engine and set its stream.
-#[derive(Args)]
-pub struct StreamModelArgs {
-    /// EmoFace checkpoint (.pth or .safetensors): stream the neural network instead of the
-    /// weights-free engine.
-    #[arg(long, value_name = "MODEL")]
-    model: Option<PathBuf>,
-    /// Arithmetic of the weight products. On 2 cores f32 keeps up at its default hop; bf16
-    /// (Intel AMX) is about twice as fast, enough for shorter hops.
-    #[arg(long, requires = "model", value_enum, default_value_t = PrecisionArg::F32)]
-    precision: PrecisionArg,
-    /// Seconds of audio in each window of the neural stream [default: 1].
-    #[arg(long, requires = "model", value_name = "SECONDS")]
-    context_s: Option<f64>,
-    /// Frames the neural stream makes per window (60 fps) [default: 6 in bf16, 15 in f32].
-    #[arg(long, requires = "model", value_name = "FRAMES")]
-    hop_frames: Option<usize>,
-    /// Seconds of audio past a hop's last frame that its window waits for [default: 0].
-    #[arg(long, requires = "model", value_name = "SECONDS")]
-    lookahead_s: Option<f64>,
-    #[command(flatten)]
-    device: DeviceArg,
-}
-
-impl StreamModelArgs {
-    /// The neural engine when `--model` is given, else the weights-free one.
-    fn engine(&self) -> Result<BoxedEngine> {
-        EngineSpec {
-            precision: self.precision.into(),
-            stream: Some(StreamOverrides {
-                context_s: self.context_s,
-                hop_frames: self.hop_frames,
-                lookahead_s: self.lookahead_s,
-            }),
-            ..EngineSpec::new(self.model.as_deref(), self.device.device()?)
-        }
-        .build()
-    }
-}
-
-#[derive(Args)]
-pub struct ServeArgs {
-    /// Address to listen on; use 0.0.0.0 to accept other machines.
-    #[arg(long, default_value = "127.0.0.1:8080")]
-    addr: SocketAddr,
-    /// Largest request body, in megabytes.
-    #[arg(long, default_value_t = 64)]
-    max_body_mb: u64,
-    /// Longest clip or live session, in seconds of audio.
-    #[arg(long, default_value_t = 600.0)]
-    max_clip_s: f64,
-    /// Clips animated at once (more wait, then get 503) [default: twice the cores].
-    #[arg(long)]
-    max_jobs: Option<usize>,
-    /// Live WebSocket sessions at once, at most (more get 503); fewer are admitted when the engine
-    /// cannot compute that many in real time on this machine (measured at start).
-    #[arg(long, default_value_t = 64)]
-    max_sessions: usize,
-    /// Open connections at once (more get 503).
-    #[arg(long, default_value_t = 1024)]
-    max_connections: usize,
-    /// Time limit of one HTTP request, in seconds.
-    #[arg(long, default_value_t = 120)]
-    request_timeout_s: u64,
-    /// Time a connection has to send its request head, in seconds.
-    #[arg(long, default_value_t = 10)]
-    header_timeout_s: u64,
-    /// Time an admitted clip's body has to arrive, in seconds.
-    #[arg(long, default_value_t = 60)]
-    body_timeout_s: u64,
-    /// A live session that sends no audio for this long is closed, in seconds.
-    #[arg(long, default_value_t = 30)]
-    idle_timeout_s: u64,
-    #[command(flatten)]
-    engine: StreamModelArgs,
-}
-
-/// Largest `--max-body-mb`.
-const MAX_BODY_MB: u64 = 4096;
-
-pub fn serve(args: ServeArgs) -> Result<()> {
-    let defaults = Limits::default();
-    if !(1..=MAX_BODY_MB).contains(&args.max_body_mb) {
-        bail!(
-            "--max-body-mb must be from 1 to {MAX_BODY_MB}, got {}",
-            args.max_body_mb
-        );
-    }
-    let limits = Limits {
-        max_body_bytes: usize::try_from(args.max_body_mb << 20)?,
-        max_clip_s: args.max_clip_s,
-        max_jobs: args.max_jobs.unwrap_or(defaults.max_jobs),
-        max_sessions: args.max_sessions,
-        max_connections: args.max_connections,
-        request_timeout: Duration::from_secs(args.request_timeout_s),
-        header_timeout: Duration::from_secs(args.header_timeout_s),
-        body_timeout: Duration::from_secs(args.body_timeout_s),
-        idle_timeout: Duration::from_secs(args.idle_timeout_s),
-        ..defaults
-    };
-    // Named as the flags are.
-    limits.validate().map_err(|e| {
-        anyhow::anyhow!(
-            "--{} {}",
-            match e.setting {
-                "max_body_bytes" => "max-body-mb".to_string(),
-                s => s.replace('_', "-").replace("-timeout", "-timeout-s"),
-            },
-            e.problem
-        )
-    })?;
-    let engine = args.engine.engine()?;
-    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
-    runtime.block_on(emoface_server::serve(
-        args.addr,
-        engine,
-        limits,
-        |addr, capacity| {
-            eprintln!(
-                "emoface listening on http://{addr} (POST /v1/animate, WebSocket /v1/stream; Ctrl-C stops); \
-                 up to {} live sessions (one takes {:.1} % of a core)",
-                capacity.sessions,
-                capacity.session_cost * 100.0
-            );
-        },
-    ))?;
-    Ok(())
-}
 
 /// Play a finished animation to a Live Link receiver at 60 fps.
 pub fn play(anim: &emoface::Animation, addr: SocketAddr, subject: &str) -> Result<()> {
@@ -188,7 +58,7 @@ pub struct LiveArgs {
     #[arg(long, default_value_t = 10)]
     chunk_ms: u64,
     #[command(flatten)]
-    clip: crate::outputs::ClipArgs,
+    clip: crate::clip::ClipArgs,
     #[command(flatten)]
     engine: StreamModelArgs,
     #[command(flatten)]

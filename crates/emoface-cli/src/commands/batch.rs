@@ -1,179 +1,20 @@
-//! `emoface export`, `emoface preview` and `emoface batch`, and the output-file choice that `animate`
-//! and `post` share with them.
+//! `emoface batch`.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use emoface::Animation;
-use emoface::audio::Speech;
 use emoface::batch::{self, EngineSource, Manifest, RunOptions, Shard, Summary};
 use emoface::engine::Engine;
-use emoface::exports::Export;
-use emoface::formats::{self, Format};
-use emoface::output::Output;
-use emoface::preview::{self, Preview, PreviewOptions};
+use emoface::output::{Output, PreviewOptions};
+use emoface::preview::{self, Preview};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::clip::ClipArgs;
 use crate::engine::EngineSpec;
+use crate::output::check_width;
 use crate::post_args::PostArgs;
-
-/// How long a clip may be: reading stops there, with an error, before the rest is decoded.
-#[derive(Args)]
-pub struct ClipArgs {
-    /// Longest clip accepted, in seconds; longer audio is refused as soon as that much has been
-    /// decoded (an hour of animation takes about 1 GB while it is made).
-    #[arg(long, default_value_t = emoface::audio::DEFAULT_MAX_CLIP_S, value_name = "SECONDS")]
-    pub max_clip_s: f64,
-}
-
-/// Largest `--max-clip-s`: a day of audio.
-const MAX_CLIP_S: f64 = 86_400.0;
-
-impl ClipArgs {
-    /// `--max-clip-s`, checked.
-    pub fn limits(&self) -> Result<emoface::audio::DecodeLimits> {
-        if !(self.max_clip_s > 0.0 && self.max_clip_s <= MAX_CLIP_S) {
-            bail!(
-                "--max-clip-s must be a number of seconds above 0 and at most {MAX_CLIP_S}, got {}",
-                self.max_clip_s
-            );
-        }
-        Ok(emoface::audio::DecodeLimits::max_s(self.max_clip_s))
-    }
-
-    /// Read a clip within `--max-clip-s`, warning on standard error when it was cut short.
-    pub fn load(&self, path: &Path) -> Result<Speech> {
-        load_warning(path, &self.limits()?)
-    }
-}
-
-/// Read a clip, warning on standard error when it holds less than its header declares.
-pub fn load_warning(path: &Path, limits: &emoface::audio::DecodeLimits) -> Result<Speech> {
-    let speech = emoface::audio::load_with(path, limits)?;
-    if let Some(t) = speech.truncation() {
-        eprintln!("warning: {}: {t}", path.display());
-    }
-    Ok(speech)
-}
-
-/// `--width` of a preview, checked before any work.
-fn check_width(width: Option<u32>) -> Result<()> {
-    match width {
-        Some(w) if !(8..=4096).contains(&w) => {
-            bail!("--width must be from 8 to 4096 pixels, got {w}")
-        }
-        _ => Ok(()),
-    }
-}
-
-/// The output `-o` asks for (`-` is the reference format on standard output), checked before any work
-/// so that a bad name, or an MP4 without ffmpeg, fails fast.
-pub fn output_kind(path: &Path) -> Result<Output> {
-    if path == Path::new("-") {
-        return Ok(Output::Animation(Format::Reference));
-    }
-    let kind = Output::from_path(path)?;
-    if kind == Output::Preview(Preview::FaceMp4) {
-        preview::mp4::check_ffmpeg()?;
-    }
-    Ok(kind)
-}
-
-/// Write `anim` as `kind` to `path` (or the reference format to standard output for `-`).
-pub fn write_output(
-    anim: &Animation,
-    speech: Option<&Speech>,
-    path: &Path,
-    kind: Output,
-) -> Result<()> {
-    if path == Path::new("-") {
-        anim.check_finite()?;
-        let format = match kind {
-            Output::Animation(f) => f,
-            _ => Format::Reference,
-        };
-        let mut out = std::io::stdout().lock();
-        out.write_all(formats::to_string(anim, format).as_bytes())
-            .and_then(|()| out.flush())
-            .map_err(|e| anyhow::anyhow!("cannot write to standard output: {e}"))?;
-    } else {
-        kind.write(anim, speech, path, &PreviewOptions::default())?;
-    }
-    Ok(())
-}
-
-#[derive(Args)]
-pub struct ExportArgs {
-    /// Animation file to export (.txt, .csv or .json).
-    input: PathBuf,
-    /// Export format: maya-anim, maya-atom, maya-py, unreal, arkit-csv or arkit-json (or their
-    /// extensions); by default OUT's extension tells.
-    #[arg(long, value_name = "FORMAT")]
-    to: Option<String>,
-    /// Output file: .anim or .atom (Maya), .py (Maya script), .ue.csv (Unreal CurveTable), .arkit.csv
-    /// (a Live Link Face take) or .arkit.json (ARKit blendshapes).
-    #[arg(short, long, value_name = "OUT")]
-    output: PathBuf,
-}
-
-/// `emoface export IN [--to FORMAT] -o OUT`.
-pub fn export(args: ExportArgs) -> Result<()> {
-    let export = match &args.to {
-        Some(name) => Export::from_name(name)?,
-        None => Export::from_path(&args.output)?,
-    };
-    let anim = formats::read_file(&args.input)?;
-    Output::Export(export).write(&anim, None, &args.output, &PreviewOptions::default())?;
-    Ok(())
-}
-
-#[derive(Args)]
-pub struct PreviewArgs {
-    /// Animation file (.txt, .csv or .json).
-    input: PathBuf,
-    /// The speech the animation was made from: shown as a waveform, and played by MP4 and HTML.
-    #[arg(long, value_name = "AUDIO")]
-    audio: Option<PathBuf>,
-    /// Output: .png (curves over time), .gif or .mp4 (the animated face), .html (player).
-    #[arg(short, long, value_name = "OUT")]
-    output: PathBuf,
-    /// Width of the face in GIF and MP4 previews, pixels [default: 360 for GIF, 720 for MP4].
-    #[arg(long, value_name = "PIXELS")]
-    width: Option<u32>,
-}
-
-/// `emoface preview IN [--audio A] -o OUT`.
-pub fn preview(args: PreviewArgs) -> Result<()> {
-    let kind = Preview::from_path(&args.output)?;
-    check_width(args.width)?;
-    if kind == Preview::FaceMp4 {
-        preview::mp4::check_ffmpeg()?;
-    }
-    let anim = formats::read_file(&args.input)?;
-    let speech = args
-        .audio
-        .as_deref()
-        .map(|path| load_warning(path, &emoface::audio::DecodeLimits::default()))
-        .transpose()?;
-    if let Some(s) = &speech {
-        let gap = s.duration_s() - anim.duration_s();
-        if gap.abs() > 0.5 {
-            eprintln!(
-                "note: the audio is {:.2} s and the animation {:.2} s long; are they the same clip?",
-                s.duration_s(),
-                anim.duration_s()
-            );
-        }
-    }
-    let options = PreviewOptions {
-        face_width: args.width,
-    };
-    Output::Preview(kind).write(&anim, speech.as_ref(), &args.output, &options)?;
-    Ok(())
-}
 
 #[derive(Args)]
 pub struct BatchArgs {
