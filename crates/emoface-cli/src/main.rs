@@ -1,6 +1,15 @@
-//! `emoface`: the command-line shell over the emoface library. This file parses the command line
-//! and hands each subcommand to its file in `commands/`; the flags several share (the engine, the
-//! clip, the post-processing, the output file) have a file each beside it.
+//! `emoface`: the command-line shell over the emoface library.
+//!
+//! ```sh
+//! emoface animate speech.wav --emotion happy:0.8 -o face.csv
+//! emoface post face.csv --no-gaze -o calm.txt
+//! emoface export face.csv -o face.anim
+//! emoface preview face.csv --audio speech.wav -o face.html
+//! ```
+//!
+//! (`tests/cli.rs` runs these lines on a committed clip.) This file parses the command line and
+//! hands each subcommand to its file in `commands/`; the flags several share (the engine, the clip,
+//! the post-processing, the output file) have a file each beside it.
 
 mod clip;
 mod commands;

@@ -789,3 +789,42 @@ fn convert_writes_a_loadable_checkpoint_and_no_partial_file() {
         stderr(&out)
     );
 }
+
+/// The example that opens the crate's docs (src/main.rs), run line by line on a committed clip:
+/// every command succeeds and writes the file it names.
+#[test]
+fn the_crate_docs_example_runs() {
+    let docs =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/main.rs")).unwrap();
+    let lines: Vec<&str> = docs
+        .lines()
+        .skip_while(|l| *l != "//! ```sh")
+        .skip(1)
+        .take_while(|l| *l != "//! ```")
+        .map(|l| l.trim_start_matches("//! "))
+        .collect();
+    assert_eq!(lines.len(), 4, "{lines:?}");
+    let dir = tempfile::tempdir().unwrap();
+    let clip = common::speech("speech_16k.wav");
+    for line in lines {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(words[0], "emoface", "{line}");
+        let args: Vec<String> = words[1..]
+            .iter()
+            .map(|w| match *w {
+                "speech.wav" => clip.display().to_string(),
+                w if w.contains('.') && !w.contains(':') => {
+                    dir.path().join(w).display().to_string()
+                }
+                w => w.to_string(),
+            })
+            .collect();
+        let out = emoface(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(out.status.success(), "{line}: {}", stderr(&out));
+        let written = args.last().unwrap();
+        assert!(
+            std::fs::metadata(written).is_ok_and(|m| m.len() > 0),
+            "{line} wrote no {written}"
+        );
+    }
+}

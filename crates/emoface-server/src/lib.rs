@@ -2,6 +2,34 @@
 //! WebSocket `/v1/stream` turns live audio chunks into frames as soon as they are final. `GET /health`
 //! and `GET /version` answer monitors. The API is described in `docs/openapi.yaml`.
 //!
+//! ```
+//! use emoface_server::{Limits, client, default_engine, serve_listener};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! tokio::runtime::Runtime::new()?.block_on(async {
+//!     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+//!     let addr = listener.local_addr()?;
+//!     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+//!     let shutdown = async {
+//!         let _ = stopped.await;
+//!     };
+//!     let server = tokio::spawn(serve_listener(listener, default_engine(), Limits::default(), shutdown));
+//!     // A clip in, its animation out as CSV (the blocking client, off the runtime's threads).
+//!     let clip = concat!(env!("CARGO_MANIFEST_DIR"), "/../emoface/tests/fixtures/speech/speech_16k.wav");
+//!     let body = std::fs::read(clip)?;
+//!     let reply = tokio::task::spawn_blocking(move || {
+//!         client::request(addr, "POST", "/v1/animate?emotion=happy&format=csv", &body)
+//!     })
+//!     .await??;
+//!     assert_eq!(reply.status, 200, "{}", reply.text());
+//!     assert!(reply.text().starts_with("time,"));
+//!     let _ = stop.send(());
+//!     server.await??;
+//!     Ok(())
+//! })
+//! # }
+//! ```
+//!
 //! Limits keep one client from starving the others, and every one bounds what a request may cost by
 //! what it declares and by what it holds:
 //! - a connection must send its request head within the header timeout, and no more than 16 KiB of
