@@ -36,14 +36,11 @@
 //! `--shard i/n` (0-based: `0/4` .. `3/4`) takes the items whose 0-based manifest index `k` has
 //! `k % n == i`. The `n` shards of a manifest cover every item exactly once.
 
+mod error;
 mod manifest;
 mod plan;
 mod pool;
 mod summary;
-
-use std::path::PathBuf;
-
-use thiserror::Error;
 
 pub use crate::pipeline::EmotionSpec;
 pub use manifest::{Item, Manifest, parse_formats};
@@ -51,29 +48,4 @@ pub use plan::{Plan, PlannedItem, Shard, fnv1a64, item_seed, plan};
 pub use pool::{EngineSource, Outcome, Progress, RunOptions, run};
 pub use summary::{Failure, Summary};
 
-/// A problem with a manifest, a shard or the output folder (problems of single items are reported
-/// per item instead, and do not stop the run).
-#[derive(Debug, Error)]
-pub enum BatchError {
-    /// The file cannot be read, or its header used.
-    #[error(transparent)]
-    Table(#[from] crate::manifest::ManifestError),
-    #[error("{path}: line {line}: {problem}")]
-    Manifest {
-        path: PathBuf,
-        line: usize,
-        problem: String,
-    },
-    #[error("{0}: manifests are .csv (with a header row) or .jsonl")]
-    ManifestKind(PathBuf),
-    #[error("{0}: the manifest has no items")]
-    NoItems(PathBuf),
-    #[error("invalid shard {0:?}: use i/n with 0 <= i < n, e.g. 0/4 (shards count from 0)")]
-    Shard(String),
-    #[error("output folder {path}: {source}")]
-    OutDir {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-}
+pub use error::BatchError;

@@ -14,14 +14,13 @@
 
 pub mod detect;
 pub mod ear;
+mod error;
 pub mod fit;
 pub mod landmarks;
 pub mod plot;
 pub mod svm;
 
-use std::path::{Path, PathBuf};
-
-use thiserror::Error;
+use std::path::Path;
 
 pub use detect::{
     Blink, DEFAULT_MIN_CLOSED, DEFAULT_THRESHOLD, Detection, EyeClosure, blink_runs, detect_blinks,
@@ -42,41 +41,7 @@ pub use svm::{
     read_windows, train,
 };
 
-/// Anything that can go wrong reading tracks, training, fitting or writing results.
-#[derive(Debug, Error)]
-pub enum BlinkStatsError {
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    /// A value or line that cannot be used; `column` is the 1-based field number where one is known.
-    #[error("{}: line {line}{}: {problem}", path.display(), at_column(*column))]
-    Parse {
-        path: PathBuf,
-        line: usize,
-        column: Option<usize>,
-        problem: String,
-    },
-    /// A file that is readable but unusable as a whole (not text, empty, a header without frames).
-    #[error("{}: {problem}", path.display())]
-    Invalid { path: PathBuf, problem: String },
-    /// Arguments or data that cannot give a result (no rates left to fit, a bad C, ...).
-    #[error("{0}")]
-    Input(String),
-    #[error("cannot draw the plot: {0}")]
-    Plot(#[from] crate::plot::PlotError),
-    #[error(transparent)]
-    Write(#[from] crate::output::formats::FormatError),
-    #[error(transparent)]
-    Post(#[from] crate::post::PostError),
-}
-
-/// `", column N"`, or nothing for an error about a whole line.
-fn at_column(column: Option<usize>) -> String {
-    column.map(|c| format!(", column {c}")).unwrap_or_default()
-}
+pub use error::BlinkStatsError;
 
 /// Result with [`BlinkStatsError`].
 pub type Result<T, E = BlinkStatsError> = std::result::Result<T, E>;

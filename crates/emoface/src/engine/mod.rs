@@ -2,8 +2,7 @@
 //! weights-free [`acoustic`] engine (the default) and the neural EmoFace network.
 
 pub mod acoustic;
-
-use thiserror::Error;
+mod error;
 
 use crate::animation::{Animation, Frame};
 use crate::audio::Speech;
@@ -11,17 +10,7 @@ use crate::emotion::EmotionTrack;
 
 pub use acoustic::{AcousticEngine, AcousticSettings, AcousticStream};
 
-/// A problem inside an engine.
-#[derive(Debug, Error)]
-pub enum EngineError {
-    #[error("invalid engine settings: {0}")]
-    Settings(String),
-    /// The engine could not run (a model it cannot use, an input it cannot take).
-    #[error("{0}")]
-    Run(String),
-    #[error("the {0} engine cannot stream")]
-    NoStreaming(String),
-}
+pub use error::EngineError;
 
 /// Called with (frames done, frames in all) while an engine works; for progress bars.
 pub type Progress<'a> = &'a mut dyn FnMut(usize, usize);

@@ -17,19 +17,20 @@
 //! Every file is written with [`formats::write_atomically`]: a failure never leaves a partial file.
 
 pub mod arkit;
+mod error;
 pub mod maya_anim;
 pub mod maya_atom;
 pub mod maya_py;
 pub mod unreal;
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-
-use thiserror::Error;
+use std::path::Path;
 
 use crate::animation::Animation;
-use crate::output::formats::{self, FormatError};
+use crate::output::formats::{self};
 use crate::rig::Rig;
+
+pub use error::ExportError;
 
 /// An export format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,23 +47,6 @@ pub enum Export {
     ArkitCsv,
     /// ARKit blendshape weights and rotations as JSON (`.arkit.json`).
     ArkitJson,
-}
-
-/// A problem exporting an animation.
-#[derive(Debug, Error)]
-pub enum ExportError {
-    #[error(
-        "unknown export format {0:?}; use maya-anim, maya-atom, maya-py, unreal, arkit-csv or arkit-json (or their extensions .anim, .atom, .py, .ue.csv, .arkit.csv, .arkit.json)"
-    )]
-    UnknownName(String),
-    #[error(
-        "{0}: cannot tell the export format from the file name; use .anim, .atom, .py, .ue.csv, .arkit.csv or .arkit.json"
-    )]
-    UnknownExtension(PathBuf),
-    #[error("the animation has no frames; there is nothing to export")]
-    Empty,
-    #[error(transparent)]
-    Write(#[from] FormatError),
 }
 
 impl Export {

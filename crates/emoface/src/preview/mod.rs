@@ -10,19 +10,18 @@
 //! Every file is written atomically (a temporary file in the same directory, renamed when complete).
 
 pub mod curves;
+mod error;
 pub mod face;
 pub mod gif;
 pub mod html;
 pub mod mp4;
 
-use std::path::{Path, PathBuf};
-
-use thiserror::Error;
+use std::path::Path;
 
 use crate::animation::Animation;
 use crate::audio::{SAMPLE_RATE, Speech};
 use crate::exports::has_extension;
-use crate::output::formats::{self, FormatError};
+use crate::output::formats::{self};
 
 pub use face::{DESIGN_HEIGHT, DESIGN_WIDTH};
 
@@ -39,32 +38,9 @@ pub enum Preview {
     Html,
 }
 
-/// A problem making a preview.
-#[derive(Debug, Error)]
-pub enum PreviewError {
-    #[error(
-        "{0}: cannot tell the preview format from the file name; use .png, .gif, .mp4 or .html"
-    )]
-    UnknownExtension(PathBuf),
-    #[error("the animation has no frames; there is nothing to preview")]
-    Empty,
-    #[error("a picture {width}x{height} pixels is out of range (8 to 4096 pixels wide)")]
-    Size { width: u32, height: u32 },
-    #[error("cannot draw the curves: {0}")]
-    Plot(String),
-    #[error("cannot encode the GIF: {0}")]
-    Gif(String),
-    #[error(
-        "MP4 previews need ffmpeg, which is not installed or not on PATH; install it (e.g. `apt-get install ffmpeg`) or write a .gif or .html preview instead"
-    )]
-    NoFfmpeg,
-    #[error("ffmpeg failed: {0}")]
-    Ffmpeg(String),
-    #[error(transparent)]
-    Write(#[from] FormatError),
-}
-
 pub use crate::output::PreviewOptions;
+
+pub use error::PreviewError;
 
 impl Preview {
     /// Every preview, in documentation order.

@@ -13,21 +13,22 @@
 //!
 //! Every file is written whole or not at all, through [`crate::output::atomic`].
 //!
-//! One file a format: [`reference`], [`csv`] and [`json`] each write and read theirs; this module
+//! One file a format: `reference.rs`, `csv.rs` and `json.rs` each write and read theirs; this module
 //! chooses between them and holds what they share (the number parsing and its error positions).
 
 mod csv;
+mod error;
 mod json;
 mod reference;
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use thiserror::Error;
-
-use crate::animation::{Animation, Frame, NonFiniteValue};
+use crate::animation::{Animation, Frame};
 use crate::output::atomic;
 use crate::rig::CONTROL_COUNT;
+
+pub use error::FormatError;
 
 /// Highest frame rate a file may have: a CSV's time column written at a higher rate would round to
 /// repeated times (it has 6 decimals), and nothing animates a face faster.
@@ -42,47 +43,6 @@ pub enum Format {
     Csv,
     /// JSON with fps, control names and frames (`.json`).
     Json,
-}
-
-/// A problem reading or writing an animation file.
-#[derive(Debug, Error)]
-pub enum FormatError {
-    #[error("{source_name}: line {line}, column {column}: {problem}")]
-    Parse {
-        source_name: String,
-        line: usize,
-        column: usize,
-        problem: String,
-    },
-    #[error("{source_name}: frame {frame}: {problem}")]
-    Frame {
-        source_name: String,
-        frame: usize,
-        problem: String,
-    },
-    #[error("{source_name}: {problem}")]
-    Invalid {
-        source_name: String,
-        problem: String,
-    },
-    #[error(
-        "{0}: cannot tell the animation format from the file name; use .txt (reference), .csv or .json"
-    )]
-    UnknownFormat(PathBuf),
-    #[error("cannot read {path}: {source}")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("cannot write {path}: {source}")]
-    Write {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error(transparent)]
-    NonFinite(#[from] NonFiniteValue),
 }
 
 impl Format {
