@@ -31,6 +31,7 @@ use std::path::{Path, PathBuf};
 use emoface::animation::{Animation, FPS};
 use emoface::audio::Speech;
 use emoface::formats;
+use emoface::manifest::{self, ManifestError, ManifestKind};
 use emoface::{Emotion, emotion::EMOTION_COUNT};
 use serde::{Serialize, Serializer};
 
@@ -283,25 +284,25 @@ impl Dataset {
                 problem: "a manifest must be a .csv file".into(),
             });
         }
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Read {
-            path: path.to_path_buf(),
-            source,
+        let table = manifest::read(path, ManifestKind::Csv).map_err(|e| match e {
+            ManifestError::Read { path, source } => Error::Read { path, source },
+            ManifestError::Line {
+                path,
+                line,
+                problem,
+            } => Error::Manifest {
+                path,
+                line,
+                problem,
+            },
         })?;
         let bad = |line: usize, problem: String| Error::Manifest {
             path: path.to_path_buf(),
             line,
             problem,
         };
-        let mut reader = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .flexible(false)
-            .from_reader(text.as_bytes());
-        let headers = reader
-            .headers()
-            .map_err(|e| bad(1, format!("not a CSV header: {e}")))?
-            .clone();
         let mut column = [None; MANIFEST_COLUMNS.len()];
-        for (i, name) in headers.iter().enumerate() {
+        for name in &table.columns {
             let Some(k) = MANIFEST_COLUMNS
                 .iter()
                 .position(|c| c.eq_ignore_ascii_case(name))
@@ -314,7 +315,7 @@ impl Dataset {
                     ),
                 ));
             };
-            if column[k].replace(i).is_some() {
+            if column[k].replace(name.as_str()).is_some() {
                 return Err(bad(1, format!("column {name:?} appears twice")));
             }
         }
@@ -327,28 +328,24 @@ impl Dataset {
         let base = path.parent().unwrap_or(Path::new(""));
         let mut clips = Vec::new();
         let mut problems = Vec::new();
-        for (i, record) in reader.records().enumerate() {
-            // Quoted fields may span lines, so the record's own position is the truth; the count
-            // is a fallback for records too broken to have one.
-            let line = match &record {
-                Ok(r) => r.position().map(|p| p.line() as usize),
-                Err(e) => e.position().map(|p| p.line() as usize),
-            }
-            .unwrap_or(i + 2);
-            let row = record
-                .map_err(|e| bad(line, csv_problem(&e)))
-                .and_then(|r| {
-                    let field = |c: usize| r.get(c).unwrap_or("").to_string();
+        for row in &table.rows {
+            let line = row.line;
+            let clip = row
+                .fields
+                .as_ref()
+                .map_err(|p| bad(line, p.clone()))
+                .and_then(|fields| {
+                    let field = |c: &str| fields.get(c).and_then(|v| v.as_str()).unwrap_or("");
                     manifest_clip(
                         base,
-                        &field(audio_col),
-                        &field(controls_col),
-                        &emotion_col.map(field).unwrap_or_default(),
+                        field(audio_col),
+                        field(controls_col),
+                        emotion_col.map(field).unwrap_or_default(),
                         line,
                     )
                     .map_err(|p| bad(line, p))
                 });
-            match row {
+            match clip {
                 Ok(clip) => clips.push(clip),
                 Err(error) => problems.push(Problem::new(None, path, &error)),
             }
@@ -394,17 +391,6 @@ impl Dataset {
             per_emotion: summary.per_emotion(),
             total: summary.total(),
         }
-    }
-}
-
-/// A CSV error without the position csv puts in its message (the line is said once, up front).
-pub(crate) fn csv_problem(e: &csv::Error) -> String {
-    match e.kind() {
-        csv::ErrorKind::UnequalLengths {
-            expected_len, len, ..
-        } => format!("{len} fields, but the header has {expected_len}"),
-        csv::ErrorKind::Utf8 { .. } => "not UTF-8 text".into(),
-        _ => e.to_string(),
     }
 }
 

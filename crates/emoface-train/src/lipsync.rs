@@ -41,7 +41,9 @@ use sci_rs::signal::filter::design::{
 use sci_rs::signal::filter::sosfiltfilt_dyn;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{csv_problem, file_stem};
+use emoface::manifest::csv_problem;
+
+use crate::dataset::file_stem;
 use crate::error::{Error, Result};
 
 /// The jaw control the jaw r is measured on.

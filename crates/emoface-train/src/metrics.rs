@@ -10,14 +10,13 @@
 use std::io::Write as _;
 use std::path::Path;
 
+use emoface::plot::FONT;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::eval::Mae;
 
-/// Family name of the embedded font (registered by `emoface::blink_stats::render_png`).
-const FONT: &str = "sans-serif";
 /// Size of the loss-curve figure, pixels.
 const SIZE: (u32, u32) = (1000, 760);
 
@@ -103,7 +102,8 @@ pub fn keep_until(path: &Path, epochs: usize) -> Result<Vec<EpochRecord>> {
 /// The loss curves: training MSE per epoch (log scale) above, validation MAE (full, mouth, eye) with
 /// the trivial baseline's full-face MAE below.
 pub fn loss_curve_png(history: &[EpochRecord], baseline: Option<&Mae>) -> Result<Vec<u8>> {
-    let plot_err = |e: emoface::blink_stats::BlinkStatsError| Error::Options(e.to_string());
+    let plot_err =
+        |e: emoface::plot::PlotError| Error::Options(format!("cannot draw the plot: {e}"));
     let last = history.last().map_or(1, |r| r.epoch).max(2) as f64;
     let first = history.first().map_or(1, |r| r.epoch) as f64;
     let x_range = first..last;
@@ -132,7 +132,7 @@ pub fn loss_curve_png(history: &[EpochRecord], baseline: Option<&Mae>) -> Result
         .max(1e-6)
         * 1.1;
     let (w, h) = SIZE;
-    emoface::blink_stats::render_png(w, h, |root| {
+    emoface::plot::render_png(w, h, |root| {
         root.fill(&WHITE)?;
         let (top, bottom) = root.split_vertically(h / 2);
         let mut chart = ChartBuilder::on(&top)

@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use emoface::arkit::{NAMES, ROTATION_NAMES};
+use emoface::exports::arkit::mapping::{NAMES, ROTATION_NAMES};
 use emoface::exports::arkit::{LiveLinkFaceTake, TAKE_ORDER};
 use emoface::formats;
 use emoface_train::Error;

@@ -68,8 +68,6 @@ pub use error::{Error, Result};
 pub use output::formats;
 pub use rig::{CONTROL_COUNT, Control, Region, Rig};
 
-// Where these lived before the folders (issue 20), for emoface-neural's and emoface-train's tests.
-#[doc(hidden)]
-pub use exports::arkit::mapping as arkit;
+// Where LiveStream lived before the folders (issue 20), for emoface-neural's tests.
 #[doc(hidden)]
 pub use live::stream;

@@ -153,7 +153,7 @@ fn read_json_lines(text: &str) -> Table {
 }
 
 /// A CSV error without the position csv puts in its message (the line is said once, up front).
-fn csv_problem(e: &csv::Error) -> String {
+pub fn csv_problem(e: &csv::Error) -> String {
     match e.kind() {
         csv::ErrorKind::UnequalLengths {
             expected_len, len, ..

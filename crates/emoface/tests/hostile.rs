@@ -275,6 +275,9 @@ fn a_write_cleans_the_leftovers_of_killed_writers() {
     assert!(live.exists(), "a live writer's file stays");
     assert_eq!(formats::read_file(&out).unwrap().len(), 3);
     drop(held);
-    assert_eq!(formats::remove_stale_temp_files(dir.path()), 1);
+    assert_eq!(
+        emoface::output::atomic::remove_stale_temp_files(dir.path()),
+        1
+    );
     assert!(!live.exists());
 }

@@ -1,11 +1,11 @@
-//! The run folder's files written atomically, and its lock.
+//! The run folder's files written atomically, and its lock, through emoface's shared
+//! [`emoface::output::atomic`].
 
 use std::path::Path;
 
-use crate::error::{Error, Result};
+use emoface::output::atomic::{RunLock, TempOutput};
 
-/// Temporary files of this module start with this; a run removes those a killed run left.
-pub(super) const TEMP_PREFIX: &str = ".emoface-train-";
+use crate::error::{Error, Result};
 
 /// Write `path` through a temporary file in its folder, synced, then renamed over it. `write` may
 /// replace the temporary file with its own (safetensors does): the file renamed over `path` gets
@@ -15,43 +15,27 @@ pub(super) fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -
         path: path.to_path_buf(),
         source,
     };
-    let tmp = emoface::formats::TempOutput::beside(path, TEMP_PREFIX, ".tmp").map_err(err)?;
-    let mode = tmp.mode();
+    let tmp = TempOutput::beside(path, ".tmp").map_err(err)?;
     write(tmp.path())?;
-    std::fs::File::open(tmp.path())
-        .and_then(|f| f.sync_all())
-        .map_err(err)?;
-    #[cfg(unix)]
-    if let Some(mode) = mode {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(mode)).map_err(err)?;
-    }
-    tmp.persist(path).map_err(err)
+    tmp.persist_replaced(path).map_err(err)
 }
 
 /// The lock file a live run holds in its folder.
 const LOCK_FILE: &str = ".emoface-train.lock";
 
-/// Lock the run folder `dir` for this process (released when the file is dropped, or the process
+/// Lock the run folder `dir` for this process (released when the lock is dropped, or the process
 /// dies), so that two runs never write one folder.
-pub(super) fn lock(dir: &Path) -> Result<std::fs::File> {
-    let path = dir.join(LOCK_FILE);
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .map_err(|source| Error::Write {
-            path: path.clone(),
-            source,
-        })?;
-    fs4::FileExt::try_lock(&file).map_err(|_| {
-        Error::Options(format!(
+pub(super) fn lock(dir: &Path) -> Result<RunLock> {
+    RunLock::acquire(dir, LOCK_FILE).map_err(|source| match source.kind() {
+        std::io::ErrorKind::WouldBlock => Error::Options(format!(
             "{}: another `emoface train` is running in this folder",
             dir.display()
-        ))
-    })?;
-    Ok(file)
+        )),
+        _ => Error::Write {
+            path: dir.join(LOCK_FILE),
+            source,
+        },
+    })
 }
 
 #[cfg(test)]

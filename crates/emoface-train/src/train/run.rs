@@ -7,13 +7,13 @@ use emoface::animation::{Animation, FPS, Frame};
 use emoface::audio::Speech;
 use emoface::emotion::EmotionTrack;
 use emoface::engine::{Engine, EngineError, Progress};
+use emoface::output::atomic::RunLock;
 use emoface_neural::{LongAudio, NeuralEngine};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::files::TEMP_PREFIX;
 use super::split::ValSet;
 use super::state::{Best, State, StateMeta, write_checkpoint, write_state};
 use super::step::{TrainClip, Trainer, load_clip};
@@ -52,7 +52,7 @@ impl Engine for MeanEngine {
 pub(super) struct Run<'a> {
     dir: PathBuf,
     /// Held for the run's life.
-    _lock: std::fs::File,
+    _lock: RunLock,
     meta: StateMeta,
     trainer: Trainer,
     clips: Vec<TrainClip>,
@@ -67,7 +67,7 @@ impl<'a> Run<'a> {
     #[allow(clippy::too_many_arguments)]
     pub(super) fn new(
         out: &Path,
-        lock: std::fs::File,
+        lock: RunLock,
         state: State,
         data: Dataset,
         train_idx: Vec<usize>,
@@ -123,7 +123,7 @@ impl<'a> Run<'a> {
             path: out.to_path_buf(),
             source,
         })?;
-        emoface::formats::remove_stale_temp_files(out);
+        emoface::output::atomic::remove_stale_temp_files(out);
         // A new run saves its state before anything else, so that it can be resumed wherever it
         // is killed (a folder with metrics or checkpoints but no state could be neither resumed
         // nor restarted).
@@ -322,7 +322,7 @@ fn write_run_json(path: &Path, meta: &StateMeta, info: &Started) -> Result<()> {
     };
     let mut text = serde_json::to_string_pretty(&doc).map_err(|e| Error::Options(e.to_string()))?;
     text.push('\n');
-    emoface::formats::write_atomically_with_prefix(path, text.as_bytes(), TEMP_PREFIX)?;
+    emoface::formats::write_atomically(path, text.as_bytes())?;
     Ok(())
 }
 

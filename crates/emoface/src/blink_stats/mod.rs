@@ -35,7 +35,7 @@ pub use landmarks::{
     DEFAULT_MIN_CONFIDENCE, LANDMARK_COUNT, LandmarkFormat, LandmarkTrack, Point, ReadOptions,
     parse_landmarks, read_landmarks,
 };
-pub use plot::{rate_histogram_png, render_png, write_rate_histogram};
+pub use plot::{rate_histogram_png, write_rate_histogram};
 pub use svm::{
     EarWindow, HALF_WINDOW, LinearSvm, SvmModel, SvmParams, TrainReport, WINDOW, parse_windows,
     read_windows, train,

@@ -1,9 +1,7 @@
 //! The paper's blink-rate figure ([`rate_histogram_png`]), drawn through [`crate::plot`].
 
-use std::error::Error;
 use std::path::Path;
 
-use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::Result;
@@ -17,16 +15,6 @@ const MAX_BINS: usize = 100;
 
 /// Size of the blink-rate figure, pixels.
 const HISTOGRAM_SIZE: (u32, u32) = (900, 560);
-
-/// [`crate::plot::render_png`] with this module's error, kept for emoface-train's loss plot until it
-/// draws through [`crate::plot`] (issue 20).
-pub fn render_png(
-    width: u32,
-    height: u32,
-    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> std::result::Result<(), Box<dyn Error>>,
-) -> Result<Vec<u8>> {
-    Ok(plot::render_png(width, height, draw)?)
-}
 
 /// The paper's figure: histogram of the fitted rates, normalised to a density, with the fitted
 /// log-normal's density over it.

@@ -74,9 +74,8 @@ impl TempOutput {
         self.file.as_file_mut()
     }
 
-    /// The mode it was made with (`None` off Unix), for a writer that replaces the file at
-    /// [`TempOutput::path`] with its own.
-    pub fn mode(&self) -> Option<u32> {
+    /// The mode it was made with (`None` off Unix).
+    fn mode(&self) -> Option<u32> {
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
@@ -88,6 +87,20 @@ impl TempOutput {
         }
         #[cfg(not(unix))]
         None
+    }
+
+    /// For a writer that replaced the file at [`TempOutput::path`] with its own (safetensors
+    /// writes by path): sync that file, give it the mode this one was made with (0666 less the
+    /// umask), and rename it over `path`.
+    pub fn persist_replaced(self, path: &Path) -> io::Result<()> {
+        let mode = self.mode();
+        File::open(self.path())?.sync_all()?;
+        #[cfg(unix)]
+        if let Some(mode) = mode {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(self.path(), std::fs::Permissions::from_mode(mode))?;
+        }
+        self.persist(path)
     }
 
     /// Sync what was written and rename the file over `path`.

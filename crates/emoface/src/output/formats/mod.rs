@@ -108,29 +108,6 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
     })
 }
 
-/// The old name of [`atomic::write`] with a prefix of the caller's, kept for emoface-train until it
-/// moves to [`crate::output::atomic`] (issue 20); the prefix is no longer used.
-pub fn write_atomically_with_prefix(
-    path: &Path,
-    bytes: &[u8],
-    _temp_prefix: &str,
-) -> Result<(), FormatError> {
-    write_atomically(path, bytes)
-}
-
-pub use atomic::remove_stale_temp_files;
-
-/// The old constructor of [`atomic::TempOutput`], kept for emoface-train until it moves to
-/// [`crate::output::atomic`] (issue 20).
-pub struct TempOutput;
-
-impl TempOutput {
-    /// [`atomic::TempOutput::beside`]; the prefix is no longer used.
-    pub fn beside(path: &Path, _prefix: &str, suffix: &str) -> std::io::Result<atomic::TempOutput> {
-        atomic::TempOutput::beside(path, suffix)
-    }
-}
-
 /// Read an animation file, choosing the format by extension.
 pub fn read_file(path: &Path) -> Result<Animation, FormatError> {
     let format = Format::from_path(path)?;
