@@ -1,14 +1,17 @@
 //! The exports, each read back by a parser written here from its format's description, and the ARKit
 //! mapping against values worked out by hand.
 
+#[path = "support/tools.rs"]
+mod tools;
+
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
 
-use emoface::arkit::{
-    self, EYE_PITCH_RAD_PER_WEIGHT, EYE_YAW_RAD_PER_WEIGHT, NAMES, ROTATION_NAMES,
-};
 use emoface::exports::arkit::LiveLinkFaceTake;
+use emoface::exports::arkit::mapping::{
+    self as arkit, EYE_PITCH_RAD_PER_WEIGHT, EYE_YAW_RAD_PER_WEIGHT, NAMES, ROTATION_NAMES,
+};
 use emoface::exports::{self, Export, ExportError};
 use emoface::{Animation, CONTROL_COUNT, Frame, Rig};
 
@@ -596,7 +599,7 @@ atexit.register(lambda: json.dump(calls, open(__import__("os").environ["EMOFACE_
 #[test]
 fn maya_python_script_keys_the_face_board_when_run() {
     if Command::new("python3").arg("--version").output().is_err() {
-        eprintln!("skipped: python3 is not installed, so the Maya script is not run");
+        tools::missing("python3 is not installed, so the Maya script is not run");
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -13,10 +13,10 @@ use std::sync::atomic::AtomicBool;
 use emoface::audio::{self, AudioError, DecodeLimits, MAX_SAMPLE, Speech};
 use emoface::engine::{AcousticEngine, Engine};
 use emoface::formats::{self, Format};
+use emoface::live::stream::LiveStream;
 use emoface::output::Output;
 use emoface::post::{self, GazeSettings, PostSettings, SavgolSettings};
 use emoface::preview::PreviewOptions;
-use emoface::stream::LiveStream;
 use emoface::{Animation, CONTROL_COUNT, Emotion};
 use support::flac::constant_flac;
 
@@ -275,6 +275,9 @@ fn a_write_cleans_the_leftovers_of_killed_writers() {
     assert!(live.exists(), "a live writer's file stays");
     assert_eq!(formats::read_file(&out).unwrap().len(), 3);
     drop(held);
-    assert_eq!(formats::remove_stale_temp_files(dir.path()), 1);
+    assert_eq!(
+        emoface::output::atomic::remove_stale_temp_files(dir.path()),
+        1
+    );
     assert!(!live.exists());
 }
