@@ -45,7 +45,7 @@ spec:
       containers:
         - name: emoface
           image: emoface:0.1.0
-          args: ["serve", "--addr", "0.0.0.0:8080", "--max-jobs", "4", "--request-timeout-s", "120"]
+          args: ["serve", "--addr", "0.0.0.0:8080", "--max-jobs", "4", "--request-timeout-s", "120", "--drain-s", "10"]
           ports:
             - name: http
               containerPort: 8080

@@ -31,6 +31,40 @@ paths:
           content:
             application/json:
               schema: { type: object, properties: { status: { type: string, enum: [ok] } }, required: [status] }
+  /ready:
+    get:
+      summary: Readiness check
+      description: >-
+        200 while the server takes work; 503 while its engine loads (it listens at once, answering
+        /health, /ready and /metrics, and 503 on the other routes) and from SIGTERM on, while it drains
+        (`serve --drain-s`: it goes on serving that long, then stops taking connections).
+      responses:
+        "200":
+          description: The server takes work
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Readiness" }
+        "503":
+          description: Loading or draining
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Readiness" }
+  /metrics:
+    get:
+      summary: Prometheus metrics
+      description: >-
+        Prometheus' text exposition format 0.0.4. emoface_http_requests_total{route,status} and
+        emoface_http_request_duration_seconds{route} (a histogram) by route pattern (`none` for a path
+        that matched no route and for answers given before routing: a request head over the limits, a
+        connection past --max-connections); emoface_jobs_in_use, emoface_sessions_in_use and
+        emoface_limit{limit="jobs"|"sessions"}; emoface_audio_seconds_total{kind="clip"|"stream"};
+        emoface_engine_info{engine,version} (1); emoface_ready (1 or 0).
+      responses:
+        "200":
+          description: The metrics
+          content:
+            text/plain:
+              schema: { type: string }
   /version:
     get:
       summary: Version and engine
@@ -134,6 +168,13 @@ paths:
         "400": { $ref: "#/components/responses/Error" }
         "503": { $ref: "#/components/responses/Error" }
 components:
+  schemas:
+    Readiness:
+      type: object
+      required: [ready, stage]
+      properties:
+        ready: { type: boolean }
+        stage: { type: string, enum: [loading, ready, draining] }
   responses:
     Error:
       description: A problem with the request, or the server at a limit

@@ -88,6 +88,12 @@ enum Command {
     /// a manifest across machines. A summary (items, failures with reasons, hours of speech,
     /// throughput) is printed and written to DIR/batch-summary.json.
     Batch(batch::BatchArgs),
+    /// Join the summaries of a sharded batch run: `emoface batch-summary out/`.
+    ///
+    /// Reads every shard's DIR/batch-summary-<i>-of-<n>.json, checks that all n are there, and
+    /// writes their sum as DIR/batch-summary.json (items, failures in manifest order, hours of
+    /// speech, the longest shard's wall time). Exits 1 when a shard is missing or an item failed.
+    BatchSummary(batch::BatchSummaryArgs),
     /// List the 174 controls in column order with their region and range.
     Controls,
     /// Serve emoface over HTTP (POST /v1/animate) and WebSocket (/v1/stream); see docs/openapi.yaml.
@@ -140,6 +146,7 @@ fn main() -> ExitCode {
         Command::Batch(args) => args.device().and_then(|device| {
             batch::batch(args, &|model| batch::batch_engine(model, device.clone()))
         }),
+        Command::BatchSummary(args) => batch::batch_summary(args),
         Command::Controls => controls::run(),
         Command::Serve(args) => serve::serve(args),
         Command::Live(args) => live::live(args),

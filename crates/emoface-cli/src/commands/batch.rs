@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use emoface::batch::{self, EngineSource, Manifest, RunOptions, Shard, Summary};
 use emoface::engine::Engine;
@@ -28,7 +28,9 @@ pub struct BatchArgs {
     #[arg(short, long, value_name = "N")]
     jobs: Option<usize>,
     /// Make only shard I of N (0-based: 0/4 .. 3/4); manifest item k belongs to shard k % N.
-    #[arg(long, value_name = "I/N")]
+    /// `auto` takes I from JOB_COMPLETION_INDEX and N from JOB_COMPLETIONS: a pod of a Kubernetes
+    /// Indexed Job (deploy/batch-job.yaml).
+    #[arg(long, value_name = "I/N|auto")]
     shard: Option<String>,
     /// Formats of items whose manifest row names none: extensions, e.g. txt,anim,arkit.json.
     #[arg(long, default_value = "txt", value_name = "EXTS")]
@@ -62,6 +64,7 @@ pub fn batch(args: BatchArgs, engines: EngineSource<'_>) -> Result<()> {
         bail!("--formats names no format");
     }
     let shard = match &args.shard {
+        Some(s) if s == "auto" => Shard::from_job(|name| std::env::var(name).ok())?,
         Some(s) => s.parse::<Shard>()?,
         None => Shard::ALL,
     };
@@ -121,6 +124,33 @@ pub fn batch(args: BatchArgs, engines: EngineSource<'_>) -> Result<()> {
                 .out_dir
                 .join(Summary::file_name(summary.shard))
                 .display()
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct BatchSummaryArgs {
+    /// The output folder the shards of a run wrote into (`emoface batch -o DIR --shard I/N`).
+    #[arg(value_name = "DIR")]
+    dir: PathBuf,
+}
+
+/// `emoface batch-summary DIR`: joins the shards' summaries into DIR/batch-summary.json and prints
+/// it; fails when a shard's summary is missing or an item failed.
+pub fn batch_summary(args: BatchSummaryArgs) -> Result<()> {
+    let summary = Summary::merge_shards(&args.dir)?;
+    let path = args.dir.join(Summary::file_name(Shard::ALL));
+    let json = serde_json::to_string_pretty(&summary)?;
+    emoface::output::atomic::write(&path, json.as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    print_summary(&summary);
+    if !summary.failed.is_empty() {
+        bail!(
+            "{} of {} items failed; the reasons are above and in {}",
+            summary.failed.len(),
+            summary.items,
+            path.display()
         );
     }
     Ok(())

@@ -42,6 +42,11 @@ pub struct ServeArgs {
     /// A live session that sends no audio for this long is closed, in seconds.
     #[arg(long, default_value_t = 30)]
     idle_timeout_s: u64,
+    /// After SIGTERM, go on serving this long with /ready answering 503 before no longer taking
+    /// connections, so that a load balancer stops sending work first, in seconds (Ctrl-C stops at
+    /// once).
+    #[arg(long, default_value_t = 0.0)]
+    drain_s: f64,
     #[command(flatten)]
     engine: StreamModelArgs,
 }
@@ -57,6 +62,12 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             args.max_body_mb
         );
     }
+    if !(args.drain_s.is_finite() && (0.0..=86_400.0).contains(&args.drain_s)) {
+        bail!(
+            "--drain-s must be from 0 to 86400 seconds, got {}",
+            args.drain_s
+        );
+    }
     let limits = Limits {
         max_body_bytes: usize::try_from(args.max_body_mb << 20)?,
         max_clip_s: args.max_clip_s,
@@ -67,6 +78,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         header_timeout: Duration::from_secs(args.header_timeout_s),
         body_timeout: Duration::from_secs(args.body_timeout_s),
         idle_timeout: Duration::from_secs(args.idle_timeout_s),
+        drain: Duration::from_secs_f64(args.drain_s),
         ..defaults
     };
     // Named as the flags are.
@@ -80,12 +92,13 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             e.problem
         )
     })?;
-    let engine = args.engine.engine()?;
+    let engine = args.engine;
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
-    runtime.block_on(emoface_server::serve(
+    // The server listens, answering /health and a 503 /ready, while the engine loads.
+    runtime.block_on(emoface_server::serve_loading(
         args.addr,
-        engine,
         limits,
+        move || engine.engine().map_err(|e| format!("{e:#}")),
         |addr, capacity| {
             eprintln!(
                 "emoface listening on http://{addr} (POST /v1/animate, WebSocket /v1/stream; Ctrl-C stops); \

@@ -23,6 +23,10 @@ pub enum BatchError {
     NoItems(PathBuf),
     #[error("invalid shard {0:?}: use i/n with 0 <= i < n, e.g. 0/4 (shards count from 0)")]
     Shard(String),
+    #[error(
+        "--shard auto: {var} {problem} (a Kubernetes Indexed Job sets JOB_COMPLETION_INDEX; its manifest sets JOB_COMPLETIONS to the Job's completions, as deploy/batch-job.yaml does)"
+    )]
+    JobShard { var: &'static str, problem: String },
     #[error("output folder {path}: {source}")]
     OutDir {
         path: PathBuf,

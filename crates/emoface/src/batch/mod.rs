@@ -44,8 +44,8 @@ mod summary;
 
 pub use crate::pipeline::EmotionSpec;
 pub use manifest::{Item, Manifest, parse_formats};
-pub use plan::{Plan, PlannedItem, Shard, fnv1a64, item_seed, plan};
+pub use plan::{JOB_COUNT_VAR, JOB_INDEX_VAR, Plan, PlannedItem, Shard, fnv1a64, item_seed, plan};
 pub use pool::{EngineSource, Outcome, Progress, RunOptions, run};
-pub use summary::{Failure, Summary};
+pub use summary::{Failure, MergeError, Summary};
 
 pub use error::BatchError;

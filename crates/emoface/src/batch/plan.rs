@@ -4,13 +4,19 @@ use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::{BatchError, Item, Manifest, Summary};
 use crate::output::Output;
 
+/// What a Kubernetes Indexed Job sets in each pod: its 0-based completion index.
+pub const JOB_INDEX_VAR: &str = "JOB_COMPLETION_INDEX";
+/// The shard count beside it. Kubernetes sets no such variable, so the Job's manifest sets it to
+/// the Job's `completions` (deploy/batch-job.yaml).
+pub const JOB_COUNT_VAR: &str = "JOB_COMPLETIONS";
+
 /// A shard: items whose 0-based index `k` has `k % count == index`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Shard {
     /// 0-based shard number.
     pub index: usize,
@@ -21,6 +27,35 @@ pub struct Shard {
 impl Shard {
     /// The whole manifest.
     pub const ALL: Shard = Shard { index: 0, count: 1 };
+
+    /// The shard of a pod of a Kubernetes Indexed Job: its index from [`JOB_INDEX_VAR`] (which
+    /// Kubernetes sets) and the count from [`JOB_COUNT_VAR`] (which the Job's manifest sets to its
+    /// `completions`), as `var` reads them (`std::env::var` in a real run).
+    pub fn from_job(var: impl Fn(&str) -> Option<String>) -> Result<Shard, BatchError> {
+        let read = |name: &'static str| {
+            let value = var(name).ok_or_else(|| BatchError::JobShard {
+                var: name,
+                problem: "is not set".into(),
+            })?;
+            value
+                .trim()
+                .parse::<usize>()
+                .map_err(|_| BatchError::JobShard {
+                    var: name,
+                    problem: format!("is {value:?}, not a whole number"),
+                })
+        };
+        let (index, count) = (read(JOB_INDEX_VAR)?, read(JOB_COUNT_VAR)?);
+        if count == 0 || index >= count {
+            return Err(BatchError::JobShard {
+                var: JOB_INDEX_VAR,
+                problem: format!(
+                    "is {index}, but {JOB_COUNT_VAR} is {count}: the index must be below the count"
+                ),
+            });
+        }
+        Ok(Shard { index, count })
+    }
 
     /// Whether manifest item `k` is in this shard.
     pub fn contains(self, k: usize) -> bool {
