@@ -6,7 +6,7 @@
 # Stage 1 builds the release binary; stage 2 is that binary on distroless (glibc, libgcc, libstdc++,
 # CA certificates; no shell, no package manager), run as the image's non-root user. The base images
 # are build arguments so that a registry mirror can stand in for Docker Hub and gcr.io.
-ARG BUILDER=docker.io/library/rust:1.89-slim-bookworm
+ARG BUILDER=docker.io/library/rust:1-slim-bookworm
 ARG RUNTIME=gcr.io/distroless/cc-debian12:nonroot
 
 FROM ${BUILDER} AS build

@@ -348,7 +348,7 @@ fn live_stream_runs_on_the_neural_engine() {
     let engine = engine(StreamSettings::default());
     let clip = sentence();
     let post = emoface::post::PostSettings::default();
-    let mut live = emoface::stream::LiveStream::new(&engine, Emotion::Happy.into(), &post).unwrap();
+    let mut live = emoface::live::LiveStream::new(&engine, Emotion::Happy.into(), &post).unwrap();
     let mut n = 0;
     for c in clip.chunks(320) {
         n += live.push(c).unwrap().len();

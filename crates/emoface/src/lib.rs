@@ -67,7 +67,3 @@ pub use emotion::{Emotion, EmotionLevel, EmotionTrack};
 pub use error::{Error, Result};
 pub use output::formats;
 pub use rig::{CONTROL_COUNT, Control, Region, Rig};
-
-// Where LiveStream lived before the folders (issue 20), for emoface-neural's tests.
-#[doc(hidden)]
-pub use live::stream;
