@@ -1,4 +1,4 @@
-//! The HTTP endpoints: health, version and whole-clip animation.
+//! The HTTP endpoints: version and whole-clip animation.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -45,10 +45,6 @@ impl IntoResponse for ApiError {
     }
 }
 
-pub(crate) async fn health() -> Json<serde_json::Value> {
-    Json(json!({ "status": "ok" }))
-}
-
 pub(crate) async fn version(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
     Json(json!({
         "name": "emoface",
@@ -64,7 +60,15 @@ pub(crate) async fn version(State(state): State<Arc<AppState>>) -> Json<serde_js
 pub(crate) async fn not_found() -> ApiError {
     ApiError::new(
         StatusCode::NOT_FOUND,
-        "no such endpoint; see /health, /version, /v1/animate, /v1/stream",
+        "no such endpoint; see /health, /ready, /metrics, /version, /v1/animate, /v1/stream",
+    )
+}
+
+/// Every route but the monitors' while the engine loads.
+pub(crate) async fn loading() -> ApiError {
+    ApiError::new(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "the engine is still loading; try again shortly",
     )
 }
 
@@ -312,6 +316,7 @@ fn animate_clip(
     if cancel.load(Ordering::Relaxed) {
         return Err(cancelled());
     }
+    state.metrics.audio("clip", speech.duration_s());
     let anim =
         pipeline::animate(state.engine.as_ref(), &speech, emotion, post).map_err(|e| match e {
             emoface::Error::Post(e) => ApiError::bad_request(e.to_string()),
