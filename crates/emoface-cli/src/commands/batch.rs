@@ -114,19 +114,7 @@ pub fn batch(args: BatchArgs, engines: EngineSource<'_>) -> Result<()> {
     };
     let (summary, _) = batch::run(&plan, &options, engines, &progress)?;
     bar.finish_and_clear();
-    print_summary(&summary);
-    if !summary.failed.is_empty() {
-        bail!(
-            "{} of {} items failed; the reasons are above and in {}",
-            summary.failed.len(),
-            summary.items,
-            summary
-                .out_dir
-                .join(Summary::file_name(summary.shard))
-                .display()
-        );
-    }
-    Ok(())
+    report(&summary)
 }
 
 #[derive(Args)]
@@ -144,13 +132,21 @@ pub fn batch_summary(args: BatchSummaryArgs) -> Result<()> {
     let json = serde_json::to_string_pretty(&summary)?;
     emoface::output::atomic::write(&path, json.as_bytes())
         .with_context(|| format!("cannot write {}", path.display()))?;
-    print_summary(&summary);
+    report(&summary)
+}
+
+/// Print a run's summary, and fail when an item failed.
+fn report(summary: &Summary) -> Result<()> {
+    print_summary(summary);
     if !summary.failed.is_empty() {
         bail!(
             "{} of {} items failed; the reasons are above and in {}",
             summary.failed.len(),
             summary.items,
-            path.display()
+            summary
+                .out_dir
+                .join(Summary::file_name(summary.shard))
+                .display()
         );
     }
     Ok(())
