@@ -317,3 +317,76 @@ fn a_clip_cut_short_is_made_with_a_warning() {
         summary.failed
     );
 }
+
+/// A shard's summary as `batch --shard I/N` writes it, with the given counts.
+fn shard_summary(index: usize, count: usize, done: usize) -> Summary {
+    Summary {
+        manifest: "m.csv".into(),
+        out_dir: "out".into(),
+        shard: Shard { index, count },
+        manifest_items: 10,
+        items: done,
+        skipped: 0,
+        done,
+        failed: Vec::new(),
+        audio_hours: 0.5,
+        wall_s: 10.0 + index as f64,
+        jobs: 2,
+        audio_hours_per_hour: 0.0,
+        items_per_s: 0.0,
+        stale_files_removed: 0,
+        warnings: Vec::new(),
+    }
+}
+
+fn write_summary(dir: &Path, name: &str, s: &Summary) {
+    std::fs::write(dir.join(name), serde_json::to_string(s).unwrap()).unwrap();
+}
+
+#[test]
+fn shard_summaries_join_only_when_they_are_one_whole_run() {
+    let dir = tempfile::tempdir().unwrap();
+    write_summary(
+        dir.path(),
+        "batch-summary-0-of-2.json",
+        &shard_summary(0, 2, 6),
+    );
+    write_summary(
+        dir.path(),
+        "batch-summary-1-of-2.json",
+        &shard_summary(1, 2, 4),
+    );
+    let all = Summary::merge_shards(dir.path()).unwrap();
+    assert_eq!((all.items, all.done, all.jobs), (10, 10, 4));
+    assert_eq!(all.shard, Shard::ALL);
+    // Shards run side by side: the run took as long as its longest shard; 1 h of speech in 11 s.
+    assert_eq!(all.wall_s, 11.0);
+    assert!((all.audio_hours_per_hour - 3600.0 / 11.0).abs() < 1e-9);
+    assert!((all.items_per_s - 10.0 / 11.0).abs() < 1e-12);
+
+    // A summary of another split of the manifest in the same folder.
+    write_summary(
+        dir.path(),
+        "batch-summary-0-of-3.json",
+        &shard_summary(0, 3, 4),
+    );
+    let mixed = Summary::merge_shards(dir.path()).unwrap_err();
+    assert!(mixed.to_string().contains("split 2 and 3 ways"), "{mixed}");
+    std::fs::remove_file(dir.path().join("batch-summary-0-of-3.json")).unwrap();
+
+    // A file whose name and content disagree is refused, not counted as the shard it names.
+    write_summary(
+        dir.path(),
+        "batch-summary-1-of-2.json",
+        &shard_summary(0, 2, 4),
+    );
+    let lying = Summary::merge_shards(dir.path()).unwrap_err();
+    assert!(
+        lying.to_string().contains("holds the summary of shard 0/2"),
+        "{lying}"
+    );
+
+    let empty = tempfile::tempdir().unwrap();
+    let none = Summary::merge_shards(empty.path()).unwrap_err();
+    assert!(none.to_string().contains("no shard summaries"), "{none}");
+}
