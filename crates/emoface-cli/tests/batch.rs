@@ -112,6 +112,32 @@ fn a_killed_run_resumes_and_ends_with_the_files_of_an_uninterrupted_run() {
     let reference = reference();
     let dir = tempfile::tempdir().unwrap();
     let m = manifest(dir.path());
+    // One item's audio is a named pipe that nothing writes: its worker blocks opening it, so the run
+    // cannot end before the kill, however fast the other items go.
+    let held = dir.path().join("held.wav");
+    let made = Command::new("mkfifo").arg(&held).status().unwrap();
+    assert!(made.success(), "mkfifo failed");
+    let held_audio = speech("speech_de_16k.wav");
+    let text = std::fs::read_to_string(&m).unwrap();
+    let text: Vec<String> = text
+        .lines()
+        .map(|l| {
+            if l.contains("clips/item07,") {
+                l.replacen(
+                    &held_audio.display().to_string(),
+                    &held.display().to_string(),
+                    1,
+                )
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    assert!(
+        text.iter()
+            .any(|l| l.starts_with(&held.display().to_string()))
+    );
+    std::fs::write(&m, text.join("\n") + "\n").unwrap();
     let out = dir.path().join("out");
     let mut child = Command::new(env!("CARGO_BIN_EXE_emoface"))
         .args([
@@ -126,7 +152,7 @@ fn a_killed_run_resumes_and_ends_with_the_files_of_an_uninterrupted_run() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // Kill it (SIGKILL) once a few items are complete.
+    // Kill it (SIGKILL) once every other item is complete.
     let clips = out.join("clips");
     let started = Instant::now();
     loop {
@@ -137,7 +163,7 @@ fn a_killed_run_resumes_and_ends_with_the_files_of_an_uninterrupted_run() {
                     .count()
             })
             .unwrap_or(0);
-        if done >= 3 {
+        if done == ITEMS - 1 {
             break;
         }
         assert!(
@@ -170,10 +196,12 @@ fn a_killed_run_resumes_and_ends_with_the_files_of_an_uninterrupted_run() {
         assert_eq!(Some(bytes), reference.get(name), "{name} is complete");
         complete += 1;
     }
-    assert!(
-        complete >= 3 && complete < reference.len(),
-        "{complete} outputs at the kill"
-    );
+    // Every item but the held one: its three outputs are missing.
+    assert_eq!(complete, reference.len() - 3, "outputs at the kill");
+
+    // The held item's audio arrives; the rerun makes it.
+    std::fs::remove_file(&held).unwrap();
+    std::fs::copy(&held_audio, &held).unwrap();
 
     // The rerun skips the items that are complete and makes the others.
     let rerun = emoface(&[
@@ -191,8 +219,7 @@ fn a_killed_run_resumes_and_ends_with_the_files_of_an_uninterrupted_run() {
     );
     let s = summary(&out, "batch-summary.json");
     let (skipped, done) = (s["skipped"].as_u64().unwrap(), s["done"].as_u64().unwrap());
-    assert!(skipped >= 3, "{s}");
-    assert_eq!(skipped + done, ITEMS as u64);
+    assert_eq!((skipped, done), (ITEMS as u64 - 1, 1), "{s}");
     assert_eq!(s["failed"].as_array().unwrap().len(), 0);
     // Nothing else is left: no temporary files, no lock.
     assert_eq!(
