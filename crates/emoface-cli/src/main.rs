@@ -166,7 +166,7 @@ fn main() -> ExitCode {
 }
 
 /// The error and its causes on one line, leaving out causes that a message already quotes.
-fn one_line(e: &anyhow::Error) -> String {
+pub(crate) fn one_line(e: &anyhow::Error) -> String {
     let mut line = String::new();
     for cause in e.chain() {
         let text = cause.to_string();

@@ -98,7 +98,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     runtime.block_on(emoface_server::serve_loading(
         args.addr,
         limits,
-        move || engine.engine().map_err(|e| format!("{e:#}")),
+        move || engine.engine().map_err(|e| crate::one_line(&e)),
         |addr, capacity| {
             eprintln!(
                 "emoface listening on http://{addr} (POST /v1/animate, WebSocket /v1/stream; Ctrl-C stops); \
