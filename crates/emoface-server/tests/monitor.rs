@@ -6,17 +6,9 @@ mod common;
 use std::net::SocketAddr;
 use std::sync::mpsc;
 
-use emoface_server::client::{Reply, request};
+use common::call;
 use emoface_server::{Limits, ServeError, default_engine, serve_listener_loading};
 use prometheus_parse::{Sample, Scrape, Value};
-
-async fn call(addr: SocketAddr, method: &'static str, path: &str, body: Vec<u8>) -> Reply {
-    let path = path.to_string();
-    tokio::task::spawn_blocking(move || request(addr, method, &path, &body))
-        .await
-        .unwrap()
-        .unwrap()
-}
 
 async fn scrape(addr: SocketAddr) -> Vec<Sample> {
     let reply = call(addr, "GET", "/metrics", Vec::new()).await;

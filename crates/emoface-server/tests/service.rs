@@ -3,17 +3,16 @@
 
 mod common;
 
-use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
 
-use common::{Socket, connect, speech_bytes, start, start_with};
+use common::{Socket, call, connect, speech_bytes, start, start_with};
 use emoface::engine::{AcousticEngine, Engine};
 use emoface::live::stream::LiveStream;
 use emoface::post::{self, PostSettings};
 use emoface::{Emotion, EmotionTrack, Rig};
 use emoface_server::Limits;
-use emoface_server::client::{Reply, request};
+use emoface_server::client::Reply;
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message;
 
@@ -56,14 +55,6 @@ fn rows(v: &serde_json::Value) -> Vec<Vec<f32>> {
                 .collect()
         })
         .collect()
-}
-
-async fn call(addr: SocketAddr, method: &'static str, path: &str, body: Vec<u8>) -> Reply {
-    let path = path.to_string();
-    tokio::task::spawn_blocking(move || request(addr, method, &path, &body))
-        .await
-        .unwrap()
-        .unwrap()
 }
 
 fn error_of(reply: &Reply) -> String {

@@ -5,6 +5,7 @@ use std::net::SocketAddr;
 use std::path::Path;
 
 use emoface::engine::Engine;
+use emoface_server::client::{Reply, request};
 use emoface_server::{Limits, default_engine, serve_listener};
 
 /// The committed 16 kHz sentence, as a file's bytes.
@@ -42,4 +43,13 @@ pub async fn connect(addr: SocketAddr, query: &str) -> Socket {
         .await
         .unwrap();
     socket
+}
+
+/// One request through the blocking client, off the runtime's threads.
+pub async fn call(addr: SocketAddr, method: &'static str, path: &str, body: Vec<u8>) -> Reply {
+    let path = path.to_string();
+    tokio::task::spawn_blocking(move || request(addr, method, &path, &body))
+        .await
+        .unwrap()
+        .unwrap()
 }
