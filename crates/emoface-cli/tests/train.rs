@@ -180,16 +180,14 @@ fn saved_steps(state: &Path) -> u64 {
 fn a_killed_run_resumes_to_the_same_bytes() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    // 18 clips, 4 held out: 14 steps an epoch, 56 in all.
+    // 18 clips, 4 held out: 14 steps an epoch.
     synth::synthetic_dataset(&data, 18, 4, 7);
-    let whole = dir.path().join("whole");
-    let mut args = tiny_run(&data, &whole, "4");
-    args.extend(["--save-every-steps", "1"].map(String::from));
-    let r = run(&args);
-    assert!(r.status.success(), "{}", stderr(&r));
-
+    // The run to kill is given 10,000 epochs, so that it cannot end before the kill, however fast
+    // the machine; it is killed once its saved state holds 20 steps (the first epoch's checkpoint
+    // written). The resume then cuts it to the epochs that the uninterrupted run is given, which
+    // are chosen from the step the kill reached: nothing depends on how soon the kill lands.
     let parts = dir.path().join("parts");
-    let mut args = tiny_run(&data, &parts, "4");
+    let mut args = tiny_run(&data, &parts, "10000");
     args.extend(["--save-every-steps", "1"].map(String::from));
     let mut child = Command::new(env!("CARGO_BIN_EXE_emoface"))
         .args(&args)
@@ -199,12 +197,9 @@ fn a_killed_run_resumes_to_the_same_bytes() {
         .unwrap();
     let state = parts.join("train-state.safetensors");
     let start = Instant::now();
-    loop {
+    while saved_steps(&state) < 20 {
         if let Some(status) = child.try_wait().unwrap() {
             panic!("the run ended ({status}) before it could be killed");
-        }
-        if saved_steps(&state) >= 20 {
-            break;
         }
         assert!(start.elapsed() < Duration::from_secs(120), "no progress");
         std::thread::sleep(Duration::from_millis(5));
@@ -212,10 +207,17 @@ fn a_killed_run_resumes_to_the_same_bytes() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let killed_at = saved_steps(&state);
-    assert!(killed_at < 56, "killed at step {killed_at}");
-    assert!(!parts.join("last.safetensors").exists() || killed_at >= 14);
+    assert!(parts.join("last.safetensors").exists());
+    // Two more epochs than the kill reached: the resume finishes the cut epoch and does one whole.
+    let epochs = (killed_at / 14 + 2).to_string();
 
-    let r = emoface(&["train", "--resume", s(&parts)]);
+    let whole = dir.path().join("whole");
+    let mut args = tiny_run(&data, &whole, &epochs);
+    args.extend(["--save-every-steps", "1"].map(String::from));
+    let r = run(&args);
+    assert!(r.status.success(), "{}", stderr(&r));
+
+    let r = emoface(&["train", "--resume", s(&parts), "--epochs", &epochs]);
     assert!(r.status.success(), "{}", stderr(&r));
     assert!(stderr(&r).contains("resuming after"), "{}", stderr(&r));
     for name in ["last.safetensors", "best.safetensors"] {
