@@ -6,7 +6,9 @@
 #   from SIGTERM on, while the pod drains, so the Service stops sending it work before it stops.
 # - /metrics is Prometheus' text format; the annotations below are what Prometheus' usual
 #   kubernetes-pods scrape configuration reads.
-# - terminationGracePeriodSeconds covers --request-timeout-s, so a request in flight at SIGTERM finishes.
+# - terminationGracePeriodSeconds covers --drain-s, --header-timeout-s and --request-timeout-s and a
+#   live session's 5 s close handshake, so that what is in flight at SIGTERM finishes (the server waits
+#   that long for it; live sessions get their last frames and a 1001 close at the end of the drain).
 # - Each pod holds --max-jobs clips at once and --max-sessions live sessions (more get 503, which the
 #   clients retry on another pod); the README's "At scale" gives what a pod of N cores holds.
 apiVersion: apps/v1

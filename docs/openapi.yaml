@@ -37,7 +37,8 @@ paths:
       description: >-
         200 while the server takes work; 503 while its engine loads (it listens at once, answering
         /health, /ready and /metrics, and 503 on the other routes) and from SIGTERM on, while it drains
-        (`serve --drain-s`: it goes on serving that long, then stops taking connections).
+        (`serve --drain-s`: it goes on serving that long, then refuses connections, lets the requests
+        in flight finish and ends the live sessions).
       responses:
         "200":
           description: The server takes work
@@ -151,6 +152,11 @@ paths:
         - Every session ends with a close handshake: the server sends its close frame after its last
           message and reads on until the client's close (5 s at most), so that messages still in
           flight from the client do not reset the connection under the last frames.
+        - When the server shuts down (at the end of its drain after SIGTERM, or at Ctrl-C) each
+          session ends as if the client had sent `end`: its last frames, then
+          `{"type":"end","frames":T,"reason":"the server is shutting down"}` and close code 1001
+          (going away); a client goes on with another server. A session is an open connection
+          (`--max-connections`) for as long as it lasts.
         With the weights-free engine and 16 kHz audio the frames equal those of POST /v1/animate on the
         same audio and settings; other rates use a shorter resampling filter than whole files do, and
         the neural engine runs on windows (see the README for both distances).

@@ -1,18 +1,20 @@
 //! What a Kubernetes cluster runs: `batch --shard auto` in the pods of an Indexed Job,
-//! `batch-summary` after them, the service's readiness while it drains after SIGTERM, and the
+//! `batch-summary` after them, the service's readiness while it drains after SIGTERM, a request and
+//! a live session in flight at SIGTERM, and the
 //! container arguments of deploy/*.yaml, which must be flags the binary takes.
 
 mod common;
 
 use common::{emoface, speech, stderr};
 
-use std::io::{BufRead, BufReader};
-use std::net::SocketAddr;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use emoface_server::client::request;
+use tungstenite::{Message, WebSocket};
 
 const ITEMS: usize = 5;
 
@@ -190,32 +192,96 @@ fn the_deploy_manifests_run_flags_the_binary_takes() {
     assert_eq!(value, completions[0]);
 }
 
-#[cfg(unix)]
+/// The seconds a `serve` flag is given in `args`, or its default as `serve --help` states it.
+fn serve_seconds(args: &[String], flag: &str) -> f64 {
+    if let Some(at) = args.iter().position(|a| a == flag) {
+        return args[at + 1].parse().unwrap();
+    }
+    let help = emoface(&["serve", "--help"]);
+    let help = String::from_utf8_lossy(&help.stdout).into_owned();
+    let from = help
+        .find(&format!("{flag} <"))
+        .unwrap_or_else(|| panic!("no {flag}"));
+    let rest = &help[from..];
+    let default = &rest[rest.find("[default: ").unwrap() + 10..];
+    default[..default.find(']').unwrap()].parse().unwrap()
+}
+
 #[test]
-fn after_sigterm_the_service_is_not_ready_but_serves_until_it_has_drained() {
+fn the_pod_s_grace_period_covers_the_drain_and_a_request_in_flight() {
+    let (_, args) = deploy_args()
+        .into_iter()
+        .find(|(_, a)| a[0] == "serve")
+        .unwrap();
+    let service = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/service.yaml"),
+    )
+    .unwrap();
+    let grace: f64 = service
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("terminationGracePeriodSeconds: "))
+        .expect("the Deployment sets terminationGracePeriodSeconds")
+        .parse()
+        .unwrap();
+    // After SIGTERM: the drain, then a request that has just come in may take its head and the
+    // request timeout, and a live session's close handshake 5 s.
+    let needed = serve_seconds(&args, "--drain-s")
+        + serve_seconds(&args, "--header-timeout-s")
+        + serve_seconds(&args, "--request-timeout-s")
+        + 5.0;
+    assert!(
+        grace >= needed,
+        "terminationGracePeriodSeconds {grace} < {needed}"
+    );
+}
+
+/// `emoface serve` with `args` on a free port, once its engine serves: the process, its address,
+/// and its standard error, read to the end on a thread (so that the server never writes to a
+/// closed pipe).
+fn serve(args: &[&str]) -> (Child, SocketAddr, std::thread::JoinHandle<String>) {
     let mut server = Command::new(env!("CARGO_BIN_EXE_emoface"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--drain-s", "3"])
+        .args(["serve", "--addr", "127.0.0.1:0"])
+        .args(args)
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(server.stderr.take().unwrap()).lines();
-    // The server says where it listens once its engine serves.
-    let addr: SocketAddr = loop {
-        let line = lines
-            .next()
-            .expect("the server says where it listens")
-            .unwrap();
-        if let Some(rest) = line.split("http://").nth(1) {
-            break rest.split_whitespace().next().unwrap().parse().unwrap();
+    let lines = BufReader::new(server.stderr.take().unwrap()).lines();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let log = std::thread::spawn(move || {
+        let mut log = String::new();
+        for line in lines.map_while(Result::ok) {
+            // The server says where it listens once its engine serves.
+            if let Some(rest) = line.split("http://").nth(1) {
+                let _ = tx.send(rest.split_whitespace().next().unwrap_or("").to_string());
+            }
+            log.push_str(&line);
+            log.push('\n');
         }
-    };
-    let get = |path: &str| request(addr, "GET", path, b"").unwrap();
-    assert_eq!(get("/ready").status, 200);
+        log
+    });
+    let addr = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the server says where it listens")
+        .parse()
+        .unwrap();
+    (server, addr, log)
+}
+
+fn sigterm(server: &Child) {
     let killed = Command::new("kill")
         .args(["-TERM", &server.id().to_string()])
         .status()
         .unwrap();
     assert!(killed.success());
+}
+
+#[cfg(unix)]
+#[test]
+fn after_sigterm_the_service_is_not_ready_but_serves_until_it_has_drained() {
+    let (mut server, addr, log) = serve(&["--drain-s", "3"]);
+    let get = |path: &str| request(addr, "GET", path, b"").unwrap();
+    assert_eq!(get("/ready").status, 200);
+    sigterm(&server);
     let since = Instant::now();
     let ready = loop {
         let ready = get("/ready");
@@ -231,5 +297,96 @@ fn after_sigterm_the_service_is_not_ready_but_serves_until_it_has_drained() {
     let work = request(addr, "POST", "/v1/animate", &clip).unwrap();
     assert_eq!(work.status, 200, "{}", work.text());
     let status = server.wait().unwrap();
-    assert!(status.success(), "{status:?}");
+    assert!(status.success(), "{status:?}: {}", log.join().unwrap());
+}
+
+/// The next text message of a live session, as JSON.
+fn next_json(socket: &mut WebSocket<TcpStream>) -> serde_json::Value {
+    loop {
+        match socket.read().expect("the session goes on") {
+            Message::Text(t) => return serde_json::from_str(&t).unwrap(),
+            Message::Close(c) => panic!("closed early: {c:?}"),
+            _ => {}
+        }
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn sigterm_during_a_request_and_a_live_session_lets_both_finish() {
+    let (mut server, addr, log) = serve(&[]);
+    let clip = std::fs::read(speech("speech_16k.wav")).unwrap();
+    let (half, rest) = clip.split_at(clip.len() / 2);
+
+    // A clip whose job the server has admitted (it asked for the body) and half sent.
+    let mut post = TcpStream::connect(addr).unwrap();
+    post.set_read_timeout(Some(Duration::from_secs(60)))
+        .unwrap();
+    let head = format!(
+        "POST /v1/animate?format=json HTTP/1.1\r\nHost: x\r\nContent-Length: {}\r\nExpect: 100-continue\r\n\r\n",
+        clip.len()
+    );
+    post.write_all(head.as_bytes()).unwrap();
+    let mut answer = [0u8; 25];
+    post.read_exact(&mut answer).unwrap();
+    assert_eq!(&answer, b"HTTP/1.1 100 Continue\r\n\r\n");
+    post.write_all(half).unwrap();
+
+    // A live session with one second of audio sent, whose first frames have come back.
+    let url = format!("ws://{addr}/v1/stream?encoding=f32");
+    let (mut session, _) = tungstenite::client(url, TcpStream::connect(addr).unwrap()).unwrap();
+    assert_eq!(next_json(&mut session)["type"], "ready");
+    let second: Vec<u8> = (0..16_000)
+        .flat_map(|i| ((i as f32 * 0.05).sin() * 0.3).to_le_bytes())
+        .collect();
+    session.send(Message::Binary(second.into())).unwrap();
+    let first = next_json(&mut session);
+    assert_eq!(first["type"], "frames", "{first}");
+    let mut frames = first["frames"].as_array().unwrap().len();
+
+    sigterm(&server);
+    // The session gets the rest of its frames, an end that says why, and a close: 1001, going away.
+    let end = loop {
+        let m = next_json(&mut session);
+        match m["type"].as_str() {
+            Some("frames") => frames += m["frames"].as_array().unwrap().len(),
+            _ => break m,
+        }
+    };
+    assert_eq!(end["type"], "end", "{end}");
+    assert_eq!(end["reason"], "the server is shutting down", "{end}");
+    assert_eq!(end["frames"], 60, "{end}");
+    assert_eq!(frames, 60);
+    let close = loop {
+        match session.read() {
+            Ok(Message::Close(c)) => break c,
+            Ok(_) => {}
+            Err(e) => panic!("no close frame: {e}"),
+        }
+    };
+    assert_eq!(close.map(|c| u16::from(c.code)), Some(1001));
+
+    // New connections are refused once the server stops taking them.
+    let since = Instant::now();
+    while TcpStream::connect(addr).is_ok() {
+        assert!(since.elapsed() < Duration::from_secs(10), "still accepting");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+
+    // The admitted clip still gets its whole answer.
+    post.write_all(rest).unwrap();
+    let mut reply = Vec::new();
+    post.read_to_end(&mut reply).unwrap();
+    let reply = String::from_utf8_lossy(&reply);
+    assert!(reply.starts_with("HTTP/1.1 200"), "{reply}");
+    let body = reply.split_once("\r\n\r\n").unwrap().1;
+    let json: serde_json::Value = serde_json::from_str(body).unwrap();
+    assert_eq!(
+        json["frames"].as_array().map(Vec::len),
+        Some(278),
+        "{body:.200}"
+    );
+
+    let status = server.wait().unwrap();
+    assert!(status.success(), "{status:?}: {}", log.join().unwrap());
 }

@@ -17,7 +17,8 @@ use hyper_util::service::TowerToHyperService;
 use serde_json::json;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::{Semaphore, watch};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
+use tower_http::add_extension::AddExtension;
 
 use crate::Limits;
 use crate::metrics::{Metrics, UNROUTED};
@@ -29,10 +30,21 @@ pub const MAX_REQUEST_LINE: usize = 8 << 10;
 /// Most header fields in a request.
 pub const MAX_HEADERS: usize = 64;
 
-/// How long shutdown waits for open connections to finish.
-const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(30);
+/// How long shutdown waits for open connections to finish: as long as a request can take (its
+/// head, then the request timeout) and a live session's close handshake.
+fn shutdown_grace(limits: &Limits) -> std::time::Duration {
+    limits.header_timeout + limits.request_timeout + crate::live::CLOSE_WAIT
+}
 
-/// Accept connections until `shutdown`, then let open ones finish (up to [`SHUTDOWN_GRACE`]). Each
+/// An accepted connection, in its requests' extensions: a WebSocket session holds it after the
+/// upgrade, so that the session counts as an open connection and shutdown waits for it; `stopping`
+/// turns true when the server stops taking connections.
+pub(crate) struct OpenConnection {
+    _slot: OwnedSemaphorePermit,
+    pub(crate) stopping: watch::Receiver<bool>,
+}
+
+/// Accept connections until `shutdown`, then let open ones finish (up to [`shutdown_grace`]). Each
 /// connection is served by the router `app` holds when it is accepted (the loading one, then the
 /// service's); the answers given here, before routing, are counted in `metrics`.
 pub(crate) async fn serve(
@@ -63,7 +75,7 @@ pub(crate) async fn serve(
             metrics: Arc::clone(metrics),
             since: std::time::Instant::now(),
         };
-        let Ok(permit) = Arc::clone(&open).try_acquire_owned() else {
+        let Ok(slot) = Arc::clone(&open).try_acquire_owned() else {
             tokio::spawn(accepted.refuse(
                 stream,
                 503,
@@ -73,24 +85,28 @@ pub(crate) async fn serve(
             continue;
         };
         let app = app.borrow().clone();
-        let (limits, stopping) = (Arc::clone(&limits), stopping.clone());
-        tokio::spawn(async move {
-            connection(stream, app, &limits, stopping, accepted).await;
-            drop(permit);
+        let open = Arc::new(OpenConnection {
+            _slot: slot,
+            stopping: stopping.clone(),
         });
+        let limits = Arc::clone(&limits);
+        tokio::spawn(async move { connection(stream, app, &limits, open, accepted).await });
     }
+    // Refused from now on, rather than left waiting in the backlog until the process exits.
+    drop(listener);
     let _ = stop.send(true);
     let all = u32::try_from(limits.max_connections).unwrap_or(u32::MAX);
-    let _ = tokio::time::timeout(SHUTDOWN_GRACE, open.acquire_many(all)).await;
+    let _ = tokio::time::timeout(shutdown_grace(&limits), open.acquire_many(all)).await;
 }
 
 async fn connection(
     mut stream: TcpStream,
     app: Router,
     limits: &Limits,
-    mut stopping: watch::Receiver<bool>,
+    open: Arc<OpenConnection>,
     accepted: Refusals,
 ) {
+    let mut stopping = open.stopping.clone();
     let _ = stream.set_nodelay(true);
     let head = match tokio::time::timeout(limits.header_timeout, read_head(&mut stream)).await {
         Err(_) => {
@@ -116,7 +132,7 @@ async fn connection(
     let conn = hyper::server::conn::http1::Builder::new()
         .timer(TokioTimer::new())
         .keep_alive(false)
-        .serve_connection(io, TowerToHyperService::new(app))
+        .serve_connection(io, TowerToHyperService::new(AddExtension::new(app, open)))
         .with_upgrades();
     tokio::pin!(conn);
     tokio::select! {

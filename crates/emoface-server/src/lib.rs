@@ -53,6 +53,10 @@
 //! the server reads every request head itself, so that every limit above answers in JSON.
 //! `serve` shuts down gracefully on Ctrl-C or SIGTERM; after SIGTERM it first goes on serving for
 //! [`Limits::drain`] with `/ready` false, so that a load balancer stops sending it work before it stops.
+//! Then it refuses new connections, lets the requests in flight finish (for as long as the header
+//! and request timeouts allow), and ends each live session as if the client had sent `end`: its
+//! last frames, `{"type":"end","frames":T,"reason":"the server is shutting down"}` and a 1001
+//! (going away) close, so that the client can go on with another server.
 
 pub mod client;
 mod conn;
@@ -87,7 +91,7 @@ pub struct Limits {
     /// Live WebSocket sessions at once, at most; the engine's [`Capacity`] may admit fewer. More
     /// get 503.
     pub max_sessions: usize,
-    /// Open connections at once; more are answered 503 and closed.
+    /// Open connections at once, live sessions included; more are answered 503 and closed.
     pub max_connections: usize,
     /// Time limit of one HTTP request.
     pub request_timeout: Duration,

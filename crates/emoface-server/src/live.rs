@@ -18,6 +18,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use axum::Extension;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::extract::{Query, State};
 use axum::http::StatusCode;
@@ -28,14 +29,17 @@ use emoface::live::stream::LiveStream;
 use serde::Deserialize;
 use serde_json::json;
 
+use tokio::sync::watch;
+
 use crate::AppState;
+use crate::conn::OpenConnection;
 use crate::http::{ApiError, emotion_track, post_settings};
 
 /// Largest WebSocket message: 1 MiB is 5 s of 48 kHz f32 audio, far more than a chunk needs.
 pub const MAX_MESSAGE_BYTES: usize = 1 << 20;
 
 /// How long the server waits for the client's close frame after sending its own.
-const CLOSE_WAIT: Duration = Duration::from_secs(5);
+pub(crate) const CLOSE_WAIT: Duration = Duration::from_secs(5);
 
 /// Emotion changes a session may make: a few, plus ten per second of audio, so that a client cannot
 /// grow a session's emotion track without bound.
@@ -72,6 +76,7 @@ enum Control {
 
 pub(crate) async fn upgrade(
     State(state): State<Arc<AppState>>,
+    Extension(open): Extension<Arc<OpenConnection>>,
     query: Result<Query<StreamQuery>, axum::extract::rejection::QueryRejection>,
     ws: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
@@ -115,9 +120,10 @@ pub(crate) async fn upgrade(
                 decoder: PcmDecoder::new(encoding),
                 resampler,
             },
+            open.stopping.clone(),
         )
         .await;
-        drop(permit);
+        drop((permit, open));
     }))
 }
 
@@ -139,10 +145,12 @@ async fn session(
     emotion: emoface::EmotionTrack,
     post: emoface::post::PostSettings,
     audio: Audio,
+    stopping: watch::Receiver<bool>,
 ) {
-    let result = run_session(&mut socket, &state, emotion, &post, audio).await;
+    let result = run_session(&mut socket, &state, emotion, &post, audio, stopping).await;
     let code = match result {
-        Ok(()) => close_code::NORMAL,
+        Ok(Ended::Client) => close_code::NORMAL,
+        Ok(Ended::Shutdown) => close_code::AWAY,
         Err(message) => {
             let _ = send_json(&mut socket, json!({ "type": "error", "error": message })).await;
             close_code::POLICY
@@ -182,13 +190,22 @@ fn blocking<T>(work: impl FnOnce() -> T) -> T {
     }
 }
 
+/// Why a session ended without an error.
+enum Ended {
+    /// The client sent `end`, its close, or went away.
+    Client,
+    /// The server stopped taking connections: the session got its last frames, then `end`.
+    Shutdown,
+}
+
 async fn run_session(
     socket: &mut WebSocket,
     state: &AppState,
     emotion: emoface::EmotionTrack,
     post: &emoface::post::PostSettings,
     audio: Audio,
-) -> Result<(), String> {
+    mut stopping: watch::Receiver<bool>,
+) -> Result<Ended, String> {
     let Audio {
         mut decoder,
         resampler,
@@ -205,7 +222,7 @@ async fn run_session(
         "latency_s": live.latency_s(),
     });
     if !send_json(socket, ready).await {
-        return Ok(());
+        return Ok(Ended::Client);
     }
     let max_samples = (state.limits.max_clip_s * f64::from(rate)) as usize;
     let (mut received, mut sent, mut changes) = (0usize, 0usize, 0usize);
@@ -213,11 +230,22 @@ async fn run_session(
     let mut last_audio = Instant::now();
     loop {
         let deadline = tokio::time::Instant::from_std(last_audio + idle);
-        let message = match tokio::time::timeout_at(deadline, socket.recv()).await {
+        let next = tokio::select! {
+            r = tokio::time::timeout_at(deadline, socket.recv()) => r,
+            () = async {
+                // The guard wait_for returns must not live across an await (it is not Send).
+                let _ = stopping.wait_for(|s| *s).await;
+            } => {
+                let last = blocking(|| live.finish()).map_err(|e| e.to_string())?;
+                end(socket, sent, &last, Some("the server is shutting down")).await?;
+                return Ok(Ended::Shutdown);
+            }
+        };
+        let message = match next {
             Err(_) => {
                 return Err(format!("no audio for {} s; closing", idle.as_secs_f64()));
             }
-            Ok(None) | Ok(Some(Err(_))) => return Ok(()),
+            Ok(None) | Ok(Some(Err(_))) => return Ok(Ended::Client),
             Ok(Some(Ok(m))) => m,
         };
         let frames = match message {
@@ -253,26 +281,41 @@ async fn run_session(
                 }
                 Ok(Control::End) => {
                     let last = blocking(|| live.finish()).map_err(|e| e.to_string())?;
-                    let n = last.len();
-                    if n > 0 && !send_frames(socket, sent, &last).await? {
-                        return Ok(());
-                    }
-                    send_json(socket, json!({ "type": "end", "frames": sent + n })).await;
-                    return Ok(());
+                    end(socket, sent, &last, None).await?;
+                    return Ok(Ended::Client);
                 }
                 Err(e) => return Err(format!("bad control message: {e}")),
             },
-            Message::Close(_) => return Ok(()),
+            Message::Close(_) => return Ok(Ended::Client),
             Message::Ping(_) | Message::Pong(_) => continue,
         };
         if !frames.is_empty() {
             let n = frames.len();
             if !send_frames(socket, sent, &frames).await? {
-                return Ok(());
+                return Ok(Ended::Client);
             }
             sent += n;
         }
     }
+}
+
+/// A session's last frames, then `{"type":"end","frames":T}` (with the reason when the server
+/// ends it).
+async fn end(
+    socket: &mut WebSocket,
+    sent: usize,
+    last: &[emoface::Frame],
+    reason: Option<&str>,
+) -> Result<(), String> {
+    if !last.is_empty() && !send_frames(socket, sent, last).await? {
+        return Ok(());
+    }
+    let mut message = json!({ "type": "end", "frames": sent + last.len() });
+    if let Some(reason) = reason {
+        message["reason"] = reason.into();
+    }
+    send_json(socket, message).await;
+    Ok(())
 }
 
 /// Send frames, checked: a NaN or infinite value ends the session with an error instead.

@@ -1,7 +1,9 @@
-//! The service under hostile input and load (issue 18), on loopback: bombs stop at the clip limit,
-//! bodies are held only by admitted jobs, timed-out work keeps its slot until it stops, heads and
-//! bodies have their limits and timeouts, every error is JSON, sessions live on audio only, close
-//! with a handshake, and are admitted by what the engine can compute.
+//! The service under hostile input and load (issues 18, 24), on loopback: bombs stop at the clip
+//! limit, bodies are held only by admitted jobs, timed-out work keeps its slot until it stops,
+//! heads and bodies have their limits and timeouts, every error is JSON, sessions live on audio
+//! only, end at the clip limit, count as open connections, close with a handshake, and are
+//! admitted by what the engine can compute. Each waits for events (a clip entering the engine, a
+//! 100 Continue, a connection made), not for fixed delays.
 
 mod common;
 #[path = "../../emoface/tests/support/flac.rs"]
@@ -9,8 +11,8 @@ mod flac;
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use common::{Socket, connect, speech_bytes, start, start_with};
@@ -90,16 +92,18 @@ async fn flac_bombs_stop_at_the_clip_limit_and_the_server_answers() {
     assert_eq!(health(addr).await, 200);
 }
 
-/// An engine that works `seconds` per clip and counts how many clips it works on at once.
-struct Slow {
-    seconds: f64,
+/// An engine whose clips wait inside it until the test lets one go: it says when a clip enters,
+/// and counts how many are inside at once.
+struct Gated {
+    entered: Mutex<mpsc::Sender<()>>,
+    gate: Mutex<mpsc::Receiver<()>>,
     running: Arc<AtomicUsize>,
     most: Arc<AtomicUsize>,
 }
 
-impl Engine for Slow {
+impl Engine for Gated {
     fn name(&self) -> &str {
-        "slow"
+        "gated"
     }
 
     fn animate_with_progress(
@@ -110,7 +114,8 @@ impl Engine for Slow {
     ) -> Result<Animation, EngineError> {
         let now = self.running.fetch_add(1, Ordering::SeqCst) + 1;
         self.most.fetch_max(now, Ordering::SeqCst);
-        std::thread::sleep(Duration::from_secs_f64(self.seconds));
+        let _ = self.entered.lock().unwrap().send(());
+        let _ = self.gate.lock().unwrap().recv();
         self.running.fetch_sub(1, Ordering::SeqCst);
         Ok(Animation::zeros(speech.frame_count()))
     }
@@ -119,8 +124,11 @@ impl Engine for Slow {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_timed_out_job_keeps_its_slot_until_its_work_stops() {
     let (running, most) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
-    let engine = Slow {
-        seconds: 1.5,
+    let (entered_tx, entered) = mpsc::channel();
+    let (open, gate) = mpsc::channel();
+    let engine = Gated {
+        entered: Mutex::new(entered_tx),
+        gate: Mutex::new(gate),
         running: Arc::clone(&running),
         most: Arc::clone(&most),
     };
@@ -128,25 +136,40 @@ async fn a_timed_out_job_keeps_its_slot_until_its_work_stops() {
         Box::new(engine),
         Limits {
             max_jobs: 1,
-            request_timeout: Duration::from_millis(500),
+            request_timeout: Duration::from_millis(1500),
             ..Limits::default()
         },
     )
     .await;
-    let jobs: Vec<_> = (0..4)
-        .map(|_| tokio::spawn(post(addr, "/v1/animate", speech_bytes())))
-        .collect();
-    for j in jobs {
-        let (status, text) = j.await.unwrap();
-        assert_eq!(status, 408, "{text}");
-        assert!(
-            serde_json::from_str::<serde_json::Value>(&text).is_ok(),
-            "{text}"
-        );
-    }
-    // Every request timed out at 0.5 s, but the slot stays with the work until it has stopped:
-    // never two clips in the engine at once.
-    tokio::time::sleep(Duration::from_secs(4)).await;
+    let wait_entry = |entered: &mpsc::Receiver<()>| {
+        entered
+            .recv_timeout(Duration::from_secs(30))
+            .expect("a clip enters the engine")
+    };
+    // The first clip enters and times out while its work is held inside the engine.
+    let first = tokio::spawn(post(addr, "/v1/animate", speech_bytes()));
+    wait_entry(&entered);
+    let (status, text) = first.await.unwrap();
+    assert_eq!(status, 408, "{text}");
+    assert!(
+        serde_json::from_str::<serde_json::Value>(&text).is_ok(),
+        "{text}"
+    );
+    // Its slot is still taken: the next clip waits and times out without entering.
+    let (status, text) = post(addr, "/v1/animate", speech_bytes()).await;
+    assert_eq!(status, 408, "{text}");
+    assert!(
+        entered.try_recv().is_err(),
+        "a second clip entered the engine"
+    );
+    assert_eq!(running.load(Ordering::SeqCst), 1);
+    // Once the work stops, the slot serves the next clip.
+    open.send(()).unwrap();
+    let next = tokio::spawn(post(addr, "/v1/animate", speech_bytes()));
+    wait_entry(&entered);
+    open.send(()).unwrap();
+    let (status, text) = next.await.unwrap();
+    assert_eq!(status, 200, "{text}");
     assert_eq!(most.load(Ordering::SeqCst), 1);
     assert_eq!(running.load(Ordering::SeqCst), 0);
 }
@@ -176,9 +199,17 @@ async fn bodies_are_read_only_by_admitted_jobs_and_declared_sizes_are_refused_fi
     // A slow body holds the one slot; another clip waits for it, and its body is not read (no 100
     // Continue) before it is refused as busy.
     let mut slow = TcpStream::connect(addr).unwrap();
-    slow.write_all(b"POST /v1/animate HTTP/1.1\r\nHost: x\r\nContent-Length: 900000\r\n\r\nRIFF")
+    slow.write_all(
+        b"POST /v1/animate HTTP/1.1\r\nHost: x\r\nContent-Length: 900000\r\nExpect: 100-continue\r\n\r\n",
+    )
+    .unwrap();
+    // Its 100 Continue says that it holds the slot.
+    slow.set_read_timeout(Some(Duration::from_secs(30)))
         .unwrap();
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    let mut continued = [0u8; 25];
+    slow.read_exact(&mut continued).unwrap();
+    assert_eq!(&continued, b"HTTP/1.1 100 Continue\r\n\r\n");
+    slow.write_all(b"RIFF").unwrap();
     let waiting = raw_async(
         addr,
         b"POST /v1/animate HTTP/1.1\r\nHost: x\r\nContent-Length: 500\r\nExpect: 100-continue\r\n\r\n"
@@ -287,20 +318,35 @@ async fn every_limit_answers_in_json() {
     assert!(e.contains("max_clip_s"), "{e}");
 }
 
+/// `/health` until it answers 200, for at most `within`.
+async fn healthy_within(addr: SocketAddr, within: Duration) -> bool {
+    let since = Instant::now();
+    while health(addr).await != 200 {
+        if since.elapsed() > within {
+            return false;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    true
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn slow_heads_time_out_and_connections_are_capped() {
     let addr = start(Limits {
         header_timeout: Duration::from_millis(800),
-        max_connections: 40,
         ..Limits::default()
     })
     .await;
-    // Thirty connections that send a byte every 200 ms: all cut off at the header timeout.
-    let start = Instant::now();
+    // Thirty connections that send a byte every 200 ms: all cut off at the header timeout, while
+    // the server answers others.
+    let began = Instant::now();
+    let (connected_tx, connected) = mpsc::channel();
     let slow: Vec<_> = (0..30)
         .map(|_| {
+            let connected = connected_tx.clone();
             tokio::task::spawn_blocking(move || {
                 let mut s = TcpStream::connect(addr).unwrap();
+                let _ = connected.send(());
                 s.set_read_timeout(Some(Duration::from_millis(200)))
                     .unwrap();
                 let mut out = Vec::new();
@@ -317,7 +363,7 @@ async fn slow_heads_time_out_and_connections_are_capped() {
                         Ok(n) => out.extend_from_slice(&buf[..n]),
                         Err(_) => {}
                     }
-                    if start.elapsed() > Duration::from_secs(10) {
+                    if began.elapsed() > Duration::from_secs(10) {
                         break;
                     }
                 }
@@ -325,26 +371,48 @@ async fn slow_heads_time_out_and_connections_are_capped() {
             })
         })
         .collect();
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    for _ in 0..30 {
+        connected.recv_timeout(Duration::from_secs(30)).unwrap();
+    }
     assert_eq!(health(addr).await, 200, "the server answers meanwhile");
-    // Past the cap, a connection is refused at once (here: 30 slow ones and 11 idle).
-    let idle: Vec<TcpStream> = (0..11).map(|_| TcpStream::connect(addr).unwrap()).collect();
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    let (status, error) =
-        json_error(&raw_async(addr, b"GET /health HTTP/1.1\r\n\r\n".to_vec()).await);
-    assert_eq!(status, 503, "{error}");
     for s in slow {
         let answer = s.await.unwrap();
         assert_eq!(json_error(&answer).0, 408, "{answer}");
     }
+    // Cut off by the timeout, not by the clients giving up at 10 s.
     assert!(
-        start.elapsed() < Duration::from_secs(5),
+        began.elapsed() < Duration::from_secs(5),
         "{:?}",
-        start.elapsed()
+        began.elapsed()
     );
+
+    // Past the cap, a connection is refused at once. The server accepts in the order the
+    // connections were made, so the 41st is taken after the 40 held open before it.
+    let addr = start(Limits {
+        max_connections: 40,
+        ..Limits::default()
+    })
+    .await;
+    let idle: Vec<TcpStream> = (0..40).map(|_| TcpStream::connect(addr).unwrap()).collect();
+    let (status, error) =
+        json_error(&raw_async(addr, b"GET /health HTTP/1.1\r\n\r\n".to_vec()).await);
+    assert_eq!(status, 503, "{error}");
+    assert!(error.contains("too many open connections"), "{error}");
     drop(idle);
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    assert_eq!(health(addr).await, 200);
+    assert!(healthy_within(addr, Duration::from_secs(10)).await);
+
+    // A live session is an open connection for as long as it lasts.
+    let addr = start(Limits {
+        max_connections: 2,
+        ..Limits::default()
+    })
+    .await;
+    let sessions = [connect(addr, "").await, connect(addr, "").await];
+    let (status, error) =
+        json_error(&raw_async(addr, b"GET /health HTTP/1.1\r\n\r\n".to_vec()).await);
+    assert_eq!(status, 503, "{error}");
+    drop(sessions);
+    assert!(healthy_within(addr, Duration::from_secs(10)).await);
 }
 
 /// The text messages until the server's close, and whether it sent a close frame; the stream is
@@ -409,13 +477,57 @@ async fn only_audio_keeps_a_session_open() {
         "{error}"
     );
     assert!(elapsed < Duration::from_secs(3), "{elapsed:?}");
-    // The slot is free again.
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let mut again = connect(addr, "").await;
-    let (texts, _) = tokio::time::timeout(Duration::from_secs(1), read_to_close(&mut again))
-        .await
-        .unwrap_or_default();
-    assert!(texts.is_empty() || texts[0]["type"] == "ready");
+    // The one slot is free again once the closed session has let it go.
+    let since = Instant::now();
+    let mut again = loop {
+        match tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream")).await {
+            Ok((socket, _)) => break socket,
+            Err(e) => assert!(since.elapsed() < Duration::from_secs(10), "{e}"),
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let ready = match again.next().await {
+        Some(Ok(Message::Text(t))) => serde_json::from_str::<serde_json::Value>(&t).unwrap(),
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(ready["type"], "ready", "{ready}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_session_ends_at_the_clip_limit() {
+    let addr = start(Limits {
+        max_clip_s: 1.0,
+        ..Limits::default()
+    })
+    .await;
+    let mut socket = connect(addr, "encoding=f32").await;
+    // 0.75 s, then 0.375 s more: the second chunk passes the limit.
+    let chunk = |n: usize| -> Vec<u8> {
+        (0..n)
+            .flat_map(|i| ((i as f32 * 0.05).sin() * 0.3).to_le_bytes())
+            .collect()
+    };
+    for n in [12_000, 6_000] {
+        socket.send(Message::Binary(chunk(n).into())).await.unwrap();
+    }
+    let (texts, closed) = read_to_close(&mut socket).await;
+    assert!(closed, "a close frame");
+    let frames: usize = texts
+        .iter()
+        .filter(|m| m["type"] == "frames")
+        .map(|m| m["frames"].as_array().unwrap().len())
+        .sum();
+    // The first chunk's frames came back, and nothing of the chunk past the limit.
+    assert!((1..=45).contains(&frames), "{frames} frames");
+    let error = texts.last().unwrap();
+    assert_eq!(error["type"], "error", "{texts:?}");
+    assert!(
+        error["error"]
+            .as_str()
+            .unwrap()
+            .contains("longer than the limit of 1 s"),
+        "{error}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -27,7 +27,7 @@ pub struct ServeArgs {
     /// cannot compute that many in real time on this machine (measured at start).
     #[arg(long, default_value_t = 64)]
     max_sessions: usize,
-    /// Open connections at once (more get 503).
+    /// Open connections at once, live sessions included (more get 503).
     #[arg(long, default_value_t = 1024)]
     max_connections: usize,
     /// Time limit of one HTTP request, in seconds.
