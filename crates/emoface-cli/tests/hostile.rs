@@ -14,7 +14,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{emoface, fixture, speech, stderr};
+use common::{emoface, fixture, saved, speech, stderr};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("UTF-8 temporary path")
@@ -257,8 +257,9 @@ fn a_training_run_killed_before_its_first_save_can_be_resumed() {
             "--out",
             s(&out),
             "--tiny",
+            // So many that the run cannot end before the kill; the resume cuts them.
             "--epochs",
-            "2",
+            "10000",
             "--seed",
             "1",
         ])
@@ -275,7 +276,9 @@ fn a_training_run_killed_before_its_first_save_can_be_resumed() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    let r = emoface(&["train", "--resume", s(&out)]);
+    // Almost always nothing was saved yet; if the kill came late, the resume still has an epoch.
+    let epochs = (saved(&out.join("train-state.safetensors")).epochs_done + 2).to_string();
+    let r = emoface(&["train", "--resume", s(&out), "--epochs", &epochs]);
     assert!(r.status.success(), "{}", stderr(&r));
     assert!(out.join("last.safetensors").is_file());
 }

@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{emoface, stderr};
+use common::{emoface, saved, stderr};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("UTF-8 temporary path")
@@ -162,20 +162,6 @@ fn an_ablation_trains_inspects_and_animates() {
     assert!(error_line(&r).contains("--decoder-layers"));
 }
 
-/// Optimizer steps recorded in a run's state file (0 while there is none).
-fn saved_steps(state: &Path) -> u64 {
-    let Ok(bytes) = std::fs::read(state) else {
-        return 0;
-    };
-    let len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + len]).unwrap();
-    let meta = header["__metadata__"]["emoface.train_state"]
-        .as_str()
-        .unwrap();
-    let meta: serde_json::Value = serde_json::from_str(meta).unwrap();
-    meta["steps"].as_u64().unwrap()
-}
-
 #[test]
 fn a_killed_run_resumes_to_the_same_bytes() {
     let dir = tempfile::tempdir().unwrap();
@@ -197,7 +183,7 @@ fn a_killed_run_resumes_to_the_same_bytes() {
         .unwrap();
     let state = parts.join("train-state.safetensors");
     let start = Instant::now();
-    while saved_steps(&state) < 20 {
+    while saved(&state).steps < 20 {
         if let Some(status) = child.try_wait().unwrap() {
             panic!("the run ended ({status}) before it could be killed");
         }
@@ -206,7 +192,7 @@ fn a_killed_run_resumes_to_the_same_bytes() {
     }
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
-    let killed_at = saved_steps(&state);
+    let killed_at = saved(&state).steps;
     assert!(parts.join("last.safetensors").exists());
     // Two more epochs than the kill reached: the resume finishes the cut epoch and does one whole.
     let epochs = (killed_at / 14 + 2).to_string();

@@ -28,3 +28,27 @@ pub fn emoface(args: &[&str]) -> Output {
 pub fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
+
+/// Where a training run's state file says the run stands (all zero while there is none).
+#[derive(Debug, Default)]
+pub struct Saved {
+    pub epochs_done: u64,
+    pub steps: u64,
+}
+
+/// Read a training state file's header (a safetensors file whose metadata holds the run's state).
+pub fn saved(state: &Path) -> Saved {
+    let Ok(bytes) = std::fs::read(state) else {
+        return Saved::default();
+    };
+    let len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + len]).unwrap();
+    let meta = header["__metadata__"]["emoface.train_state"]
+        .as_str()
+        .unwrap();
+    let meta: serde_json::Value = serde_json::from_str(meta).unwrap();
+    Saved {
+        epochs_done: meta["epochs_done"].as_u64().unwrap(),
+        steps: meta["steps"].as_u64().unwrap(),
+    }
+}
