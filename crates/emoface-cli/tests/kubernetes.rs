@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{emoface, speech, stderr};
+use common::{emoface, help_default, speech, stderr};
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -194,17 +194,10 @@ fn the_deploy_manifests_run_flags_the_binary_takes() {
 
 /// The seconds a `serve` flag is given in `args`, or its default as `serve --help` states it.
 fn serve_seconds(args: &[String], flag: &str) -> f64 {
-    if let Some(at) = args.iter().position(|a| a == flag) {
-        return args[at + 1].parse().unwrap();
+    match args.iter().position(|a| *a == format!("--{flag}")) {
+        Some(at) => args[at + 1].parse().unwrap(),
+        None => help_default("serve", flag).parse().unwrap(),
     }
-    let help = emoface(&["serve", "--help"]);
-    let help = String::from_utf8_lossy(&help.stdout).into_owned();
-    let from = help
-        .find(&format!("{flag} <"))
-        .unwrap_or_else(|| panic!("no {flag}"));
-    let rest = &help[from..];
-    let default = &rest[rest.find("[default: ").unwrap() + 10..];
-    default[..default.find(']').unwrap()].parse().unwrap()
 }
 
 #[test]
@@ -225,9 +218,9 @@ fn the_pod_s_grace_period_covers_the_drain_and_a_request_in_flight() {
         .unwrap();
     // After SIGTERM: the drain, then a request that has just come in may take its head and the
     // request timeout, and a live session's close handshake 5 s.
-    let needed = serve_seconds(&args, "--drain-s")
-        + serve_seconds(&args, "--header-timeout-s")
-        + serve_seconds(&args, "--request-timeout-s")
+    let needed = serve_seconds(&args, "drain-s")
+        + serve_seconds(&args, "header-timeout-s")
+        + serve_seconds(&args, "request-timeout-s")
         + 5.0;
     assert!(
         grace >= needed,

@@ -9,7 +9,7 @@ mod tools;
 use std::path::Path;
 use std::process::Command;
 
-use common::{emoface, speech, stderr};
+use common::{help_default, speech, stderr};
 use emoface::audio::{self, Speech};
 use emoface::engine::{AcousticEngine, Engine};
 use emoface::exports::arkit::mapping::{self as arkit, NAMES};
@@ -22,42 +22,6 @@ use emoface_neural::stream::StreamSettings;
 use emoface_neural::{EmoFace, Form, Precision, Regularisation};
 use emoface_server::Limits;
 use emoface_train::train::TrainOptions;
-
-/// The `[default: ...]` clap prints for `flag` in `emoface <command> --help`.
-fn help_default(command: &str, flag: &str) -> String {
-    let out = emoface(&[command, "--help"]);
-    assert!(out.status.success(), "{command} --help: {}", stderr(&out));
-    let help = String::from_utf8_lossy(&out.stdout);
-    // An option's entry is its line (`-` at most 6 spaces in) and the help indented under it,
-    // which clap wraps anywhere, the default included.
-    let mut entries: Vec<String> = Vec::new();
-    for line in help.lines() {
-        let body = line.trim_start();
-        let starts_entry = body.starts_with('-') && line.len() - body.len() <= 6;
-        match entries.last_mut() {
-            Some(entry) if !starts_entry => {
-                entry.push(' ');
-                entry.push_str(line.trim());
-            }
-            _ => entries.push(line.trim().to_string()),
-        }
-    }
-    let named = format!("--{flag}");
-    let entry = entries
-        .iter()
-        .find(|e| {
-            // The entry's own names: the words before its help, `-o, --output <FILE>`.
-            e.split([' ', ','])
-                .take_while(|w| w.is_empty() || w.starts_with(['-', '<']))
-                .any(|w| w == named)
-        })
-        .unwrap_or_else(|| panic!("{command} --help has no {named}"));
-    let value = entry
-        .split_once("[default: ")
-        .unwrap_or_else(|| panic!("{command} {named} shows no default: {entry}"))
-        .1;
-    value[..value.find(']').unwrap()].to_string()
-}
 
 #[test]
 fn the_flags_default_to_the_readmes_values() {

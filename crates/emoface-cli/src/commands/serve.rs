@@ -9,43 +9,44 @@ use emoface_server::Limits;
 
 use crate::engine::StreamModelArgs;
 
+/// Every default is [`Limits::default`]'s, so the flags and the library cannot disagree.
 #[derive(Args)]
 pub struct ServeArgs {
     /// Address to listen on; use 0.0.0.0 to accept other machines.
     #[arg(long, default_value = "127.0.0.1:8080")]
     addr: SocketAddr,
     /// Largest request body, in megabytes.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = (Limits::default().max_body_bytes >> 20) as u64)]
     max_body_mb: u64,
     /// Longest clip or live session, in seconds of audio.
-    #[arg(long, default_value_t = 600.0)]
+    #[arg(long, default_value_t = Limits::default().max_clip_s)]
     max_clip_s: f64,
     /// Clips animated at once (more wait, then get 503) [default: twice the cores].
     #[arg(long)]
     max_jobs: Option<usize>,
     /// Live WebSocket sessions at once, at most (more get 503); fewer are admitted when the engine
     /// cannot compute that many in real time on this machine (measured at start).
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = Limits::default().max_sessions)]
     max_sessions: usize,
     /// Open connections at once, live sessions included (more get 503).
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = Limits::default().max_connections)]
     max_connections: usize,
     /// Time limit of one HTTP request, in seconds.
-    #[arg(long, default_value_t = 120)]
+    #[arg(long, default_value_t = Limits::default().request_timeout.as_secs())]
     request_timeout_s: u64,
     /// Time a connection has to send its request head, in seconds.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = Limits::default().header_timeout.as_secs())]
     header_timeout_s: u64,
     /// Time an admitted clip's body has to arrive, in seconds.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = Limits::default().body_timeout.as_secs())]
     body_timeout_s: u64,
     /// A live session that sends no audio for this long is closed, in seconds.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = Limits::default().idle_timeout.as_secs())]
     idle_timeout_s: u64,
     /// After SIGTERM, go on serving this long with /ready answering 503 before no longer taking
     /// connections, so that a load balancer stops sending work first, in seconds (Ctrl-C stops at
     /// once).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = Limits::default().drain.as_secs_f64())]
     drain_s: f64,
     #[command(flatten)]
     engine: StreamModelArgs,
