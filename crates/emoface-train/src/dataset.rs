@@ -31,7 +31,7 @@ use std::path::{Path, PathBuf};
 use emoface::animation::{Animation, FPS};
 use emoface::audio::Speech;
 use emoface::formats;
-use emoface::manifest::{self, ManifestError, ManifestKind};
+use emoface::manifest::{self, ManifestKind};
 use emoface::{Emotion, emotion::EMOTION_COUNT};
 use serde::{Serialize, Serializer};
 
@@ -284,18 +284,7 @@ impl Dataset {
                 problem: "a manifest must be a .csv file".into(),
             });
         }
-        let table = manifest::read(path, ManifestKind::Csv).map_err(|e| match e {
-            ManifestError::Read { path, source } => Error::Read { path, source },
-            ManifestError::Line {
-                path,
-                line,
-                problem,
-            } => Error::Manifest {
-                path,
-                line,
-                problem,
-            },
-        })?;
+        let table = manifest::read(path, ManifestKind::Csv)?;
         let bad = |line: usize, problem: String| Error::Manifest {
             path: path.to_path_buf(),
             line,

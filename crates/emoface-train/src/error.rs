@@ -155,6 +155,24 @@ pub enum Error {
     State { path: PathBuf, detail: String },
 }
 
+impl From<emoface::manifest::ManifestError> for Error {
+    fn from(e: emoface::manifest::ManifestError) -> Self {
+        use emoface::manifest::ManifestError;
+        match e {
+            ManifestError::Read { path, source } => Error::Read { path, source },
+            ManifestError::Line {
+                path,
+                line,
+                problem,
+            } => Error::Manifest {
+                path,
+                line,
+                problem,
+            },
+        }
+    }
+}
+
 impl Error {
     /// The line of the file the problem is on, where there is one (manifest rows, control files).
     pub fn line(&self) -> Option<usize> {

@@ -41,7 +41,7 @@ use sci_rs::signal::filter::design::{
 use sci_rs::signal::filter::sosfiltfilt_dyn;
 use serde::{Deserialize, Serialize};
 
-use emoface::manifest::csv_problem;
+use emoface::manifest::{self, ManifestKind, csv_problem};
 
 use crate::dataset::file_stem;
 use crate::error::{Error, Result};
@@ -181,28 +181,18 @@ impl Performance {
     /// `fps`) are ignored. A curve file is a CSV with a header, a `time` column in seconds and the
     /// named columns.
     pub fn open_manifest(path: &Path) -> Result<Performance> {
-        let text = std::fs::read(path).map_err(|source| Error::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let table = manifest::read(path, ManifestKind::Csv)?;
         let bad = |line: usize, problem: String| Error::Manifest {
             path: path.to_path_buf(),
             line,
             problem,
         };
-        let text = text.strip_prefix("\u{feff}".as_bytes()).unwrap_or(&text);
-        let mut reader = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .from_reader(text);
-        let headers = reader
-            .headers()
-            .map_err(|e| bad(1, format!("not a CSV header: {}", csv_problem(&e))))?
-            .clone();
-        let mut columns = [0; MANIFEST_COLUMNS.len()];
+        let mut columns: [&str; MANIFEST_COLUMNS.len()] = [""; MANIFEST_COLUMNS.len()];
         for (slot, want) in columns.iter_mut().zip(MANIFEST_COLUMNS) {
-            *slot = headers
+            *slot = table
+                .columns
                 .iter()
-                .position(|h| h.eq_ignore_ascii_case(want))
+                .find(|h| h.eq_ignore_ascii_case(want))
                 .ok_or_else(|| {
                     bad(
                         1,
@@ -216,16 +206,12 @@ impl Performance {
         let [audio, curves, set, jaw, rounding] = columns;
         let base = path.parent().unwrap_or(Path::new(""));
         let mut clips = Vec::new();
-        for (i, record) in reader.records().enumerate() {
-            let line = match &record {
-                Ok(r) => r.position().map(|p| p.line() as usize),
-                Err(e) => e.position().map(|p| p.line() as usize),
-            }
-            .unwrap_or(i + 2);
-            let record = record.map_err(|e| bad(line, csv_problem(&e)))?;
-            let field = |c: usize, name: &str| match record.get(c).unwrap_or("") {
-                "" => Err(bad(line, format!("no {name}"))),
-                value => Ok(value),
+        for row in &table.rows {
+            let line = row.line;
+            let fields = row.fields.as_ref().map_err(|p| bad(line, p.clone()))?;
+            let field = |c: &str, name: &str| match fields.get(c).and_then(|v| v.as_str()) {
+                None | Some("") => Err(bad(line, format!("no {name}"))),
+                Some(value) => Ok(value),
             };
             let audio = base.join(field(audio, "audio file")?);
             let curves = base.join(field(curves, "curve file")?);

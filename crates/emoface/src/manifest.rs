@@ -69,15 +69,17 @@ pub struct Table {
 }
 
 /// Read a manifest of `kind`. A header that cannot be used is an error; a row that cannot be read
-/// is an `Err` in its [`Row::fields`], so that a caller can report every bad row at once.
+/// is an `Err` in its [`Row::fields`], so that a caller can report every bad row at once. A byte
+/// order mark (which spreadsheets write) is skipped.
 pub fn read(path: &Path, kind: ManifestKind) -> Result<Table, ManifestError> {
     let text = std::fs::read_to_string(path).map_err(|source| ManifestError::Read {
         path: path.to_path_buf(),
         source,
     })?;
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     match kind {
-        ManifestKind::Csv => read_csv(path, &text),
-        ManifestKind::JsonLines => Ok(read_json_lines(&text)),
+        ManifestKind::Csv => read_csv(path, text),
+        ManifestKind::JsonLines => Ok(read_json_lines(text)),
     }
 }
 
@@ -160,5 +162,33 @@ pub fn csv_problem(e: &csv::Error) -> String {
         } => format!("{len} fields, but the header has {expected_len}"),
         csv::ErrorKind::Utf8 { .. } => "not UTF-8 text".into(),
         _ => e.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_byte_order_mark_is_not_part_of_the_first_column() {
+        let dir = tempfile::tempdir().unwrap();
+        for (name, text, kind) in [
+            (
+                "m.csv",
+                "\u{feff}audio,emotion\na.wav,sad\n",
+                ManifestKind::Csv,
+            ),
+            (
+                "m.jsonl",
+                "\u{feff}{\"audio\":\"a.wav\",\"emotion\":\"sad\"}\n",
+                ManifestKind::JsonLines,
+            ),
+        ] {
+            let path = dir.path().join(name);
+            std::fs::write(&path, text).unwrap();
+            let table = read(&path, kind).unwrap();
+            let fields = table.rows[0].fields.as_ref().unwrap();
+            assert_eq!(fields["audio"], "a.wav", "{name}");
+        }
     }
 }
