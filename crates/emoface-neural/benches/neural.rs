@@ -17,6 +17,11 @@
 //! best: on a shared machine whose speed drifts over tens of seconds, alternating keeps the ratios
 //! fair.
 //!
+//! The `animate` columns time the whole user command in the same rounds, `emoface animate
+//! CLIP.wav --model MODEL -o OUT.txt` from process start to exit (decode, load, forward,
+//! post-processing, write), against torch's forward alone: the release binary beside this bench
+//! (`cargo build --release -p emoface-cli`), or the one `EMOFACE_BIN` names.
+//!
 //! `--one MODEL SECONDS f32|bf16 [DEVICE]` times one length in this process (on `cuda` in a build
 //! with `--features cuda`: scripts/device_check.sh runs it on a GPU machine).
 
@@ -75,7 +80,7 @@ fn main() -> Result<(), Error> {
         println!("bf16 not run: this CPU has no Intel AMX");
     }
     println!(
-        "{:>6} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>9} {:>9} | {:>6}",
+        "{:>6} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>9} {:>9} | {:>6} | {:>8} {:>13}",
         "audio",
         "f32",
         "GFLOP/s",
@@ -89,7 +94,9 @@ fn main() -> Result<(), Error> {
         "torch/bf16",
         "bf16 max",
         "bf16 mean",
-        "load"
+        "load",
+        "animate",
+        "animate/torch"
     );
     let exe = std::env::current_exe()?;
     let run = |args: &[&str]| -> Result<serde_json::Value, Error> {
@@ -112,15 +119,29 @@ fn main() -> Result<(), Error> {
         }
     };
     let null = serde_json::Value::Null;
+    let cli = emoface_bin();
+    if cli.is_none() {
+        println!(
+            "animate not run: no release emoface beside this bench (cargo build --release -p \
+             emoface-cli) and no EMOFACE_BIN"
+        );
+    }
+    let clips = tempfile::tempdir()?;
     for s in lengths {
         let secs = s.to_string();
+        let clip = clips.path().join(format!("{secs}s.wav"));
+        write_clip(&clip, seconds_of_speech(s))?;
         let (mut f, mut b, mut t) = (null.clone(), null.clone(), null.clone());
+        let mut whole = f64::INFINITY;
         for _ in 0..rounds {
             f = faster(f, run(&["--one", model, &secs, "f32"])?);
             if bf16 {
                 b = faster(b, run(&["--one", model, &secs, "bf16"])?);
             }
             t = faster(t, torch(model, s, false).unwrap_or(null.clone()));
+            if let Some(cli) = &cli {
+                whole = whole.min(animate(cli, &clip, model, &clips.path().join("out.txt"))?);
+            }
         }
         let d = if bf16 {
             run(&["--distance", model, &secs])?
@@ -132,7 +153,7 @@ fn main() -> Result<(), Error> {
         // A figure that was not measured (no AMX, no torch) shows as n/a.
         let show = |v: f64, text: String| if v.is_finite() { text } else { "n/a".into() };
         println!(
-            "{:>5}s | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>9} {:>10} | {:>9} {:>9} | {:>6}",
+            "{:>5}s | {:>8} {:>7} {:>8} | {:>8} {:>8} | {:>8} {:>7} {:>8} | {:>9} {:>10} | {:>9} {:>9} | {:>6} | {:>8} {:>13}",
             s,
             show(ft, format!("{ft:.3}s")),
             show(ft, format!("{:.0}", rf / ft / 1e9)),
@@ -147,6 +168,8 @@ fn main() -> Result<(), Error> {
             show(num(&d, "max_abs"), format!("{:.2e}", num(&d, "max_abs"))),
             show(num(&d, "mean_abs"), format!("{:.2e}", num(&d, "mean_abs"))),
             show(num(&f, "load_s"), format!("{:.2}s", num(&f, "load_s"))),
+            show(whole, format!("{whole:.3}s")),
+            show(whole / tt, format!("{:.2}x", whole / tt)),
         );
     }
     Ok(())
@@ -160,17 +183,71 @@ fn precision(name: &str) -> Result<Precision, Error> {
     }
 }
 
+/// Speech-like samples at 16 kHz.
+fn seconds_of_speech(seconds: f64) -> Vec<f32> {
+    let n = (seconds * 16_000.0) as usize;
+    (0..n)
+        .map(|i| ((i as f32) * 0.013).sin() + 0.3 * ((i as f32) * 0.0007).cos())
+        .collect()
+}
+
 /// Normalised speech-like samples and one emotion per frame.
 fn input(seconds: f64) -> (Vec<f32>, Vec<emoface::emotion::EmotionWeights>) {
-    let n = (seconds * 16_000.0) as usize;
-    let samples: Vec<f32> = (0..n)
-        .map(|i| ((i as f32) * 0.013).sin() + 0.3 * ((i as f32) * 0.0007).cos())
-        .collect();
+    let samples = seconds_of_speech(seconds);
     let weights = vec![
         emoface::EmotionLevel::full(emoface::Emotion::Sad).weights();
-        emoface::audio::frame_count(n)
+        emoface::audio::frame_count(samples.len())
     ];
     (emoface::audio::normalise(&samples), weights)
+}
+
+/// A 16 kHz float WAV of `samples`, scaled into [-1, 1].
+fn write_clip(path: &Path, samples: Vec<f32>) -> Result<(), Error> {
+    let peak = samples.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-6);
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: 16_000,
+        bits_per_sample: 32,
+        sample_format: hound::SampleFormat::Float,
+    };
+    let mut w = hound::WavWriter::create(path, spec)?;
+    for x in samples {
+        w.write_sample(x / peak * 0.9)?;
+    }
+    w.finalize()?;
+    Ok(())
+}
+
+/// The release `emoface` binary: `EMOFACE_BIN`, or the one in the target folder of this bench.
+fn emoface_bin() -> Option<std::path::PathBuf> {
+    if let Some(bin) = std::env::var_os("EMOFACE_BIN") {
+        return Some(bin.into());
+    }
+    // This bench runs as target/release/deps/neural-<hash>.
+    let exe = std::env::current_exe().ok()?;
+    let bin = exe.parent()?.parent()?.join("emoface");
+    bin.is_file().then_some(bin)
+}
+
+/// Wall time of the whole `emoface animate CLIP --model MODEL -o OUT` process.
+fn animate(cli: &Path, clip: &Path, model: &str, out: &Path) -> Result<f64, Error> {
+    let t0 = Instant::now();
+    let run = Command::new(cli)
+        .arg("animate")
+        .arg(clip)
+        .args(["--model", model, "-o"])
+        .arg(out)
+        .output()?;
+    let elapsed = t0.elapsed().as_secs_f64();
+    if !run.status.success() {
+        return Err(format!(
+            "{} animate failed: {}",
+            cli.display(),
+            String::from_utf8_lossy(&run.stderr)
+        )
+        .into());
+    }
+    Ok(elapsed)
 }
 
 /// The bf16 output's distance from the f32 output.
