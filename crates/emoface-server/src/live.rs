@@ -147,16 +147,18 @@ async fn session(
     audio: Audio,
     stopping: watch::Receiver<bool>,
 ) {
+    let began = Instant::now();
     let result = run_session(&mut socket, &state, emotion, &post, audio, stopping).await;
-    let code = match result {
-        Ok(Ended::Client) => close_code::NORMAL,
-        Ok(Ended::Shutdown) => close_code::AWAY,
+    let (code, end) = match result {
+        Ok(Ended::Client) => (close_code::NORMAL, "client"),
+        Ok(Ended::Shutdown) => (close_code::AWAY, "shutdown"),
         Err(message) => {
             let _ = send_json(&mut socket, json!({ "type": "error", "error": message })).await;
-            close_code::POLICY
+            (close_code::POLICY, "error")
         }
     };
     close(socket, code).await;
+    state.metrics.session_ended(end, began.elapsed());
 }
 
 /// The close handshake: our close frame, then whatever the client still sends, read and dropped,

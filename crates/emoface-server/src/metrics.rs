@@ -15,6 +15,11 @@ const LATENCY_BUCKETS: [f64; 14] = [
     0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
 ];
 
+/// Live session length buckets, in seconds: a test call to an hour-long telepresence session.
+const SESSION_BUCKETS: [f64; 10] = [
+    1.0, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1800.0, 3600.0,
+];
+
 /// The route label of a request that matched no route, or was answered before routing (a request
 /// head over the limits, a connection past `max_connections`).
 pub(crate) const UNROUTED: &str = "none";
@@ -25,6 +30,7 @@ pub(crate) struct Metrics {
     requests: IntCounterVec,
     latency: HistogramVec,
     audio_seconds: CounterVec,
+    sessions: HistogramVec,
     pub(crate) jobs_in_use: IntGauge,
     pub(crate) sessions_in_use: IntGauge,
     limits: IntGaugeVec,
@@ -61,6 +67,17 @@ impl Metrics {
             &["kind"],
         )
         .expect("valid metric");
+        let sessions = HistogramVec::new(
+            HistogramOpts::new(
+                "emoface_live_session_duration_seconds",
+                "Length of the live sessions that have ended, from the upgrade to the close, by how \
+                 they ended (client: its end, close or disconnect; error: a limit or a bad message; \
+                 shutdown: the server stopped).",
+            )
+            .buckets(SESSION_BUCKETS.to_vec()),
+            &["end"],
+        )
+        .expect("valid metric");
         let jobs_in_use = IntGauge::new(
             "emoface_jobs_in_use",
             "Clips holding a job slot now (waiting for their body or being animated).",
@@ -90,6 +107,7 @@ impl Metrics {
             Box::new(requests.clone()) as Box<dyn prometheus::core::Collector>,
             Box::new(latency.clone()),
             Box::new(audio_seconds.clone()),
+            Box::new(sessions.clone()),
             Box::new(jobs_in_use.clone()),
             Box::new(sessions_in_use.clone()),
             Box::new(limits.clone()),
@@ -103,6 +121,7 @@ impl Metrics {
             requests,
             latency,
             audio_seconds,
+            sessions,
             jobs_in_use,
             sessions_in_use,
             limits,
@@ -141,6 +160,13 @@ impl Metrics {
                 .with_label_values(&[kind])
                 .inc_by(seconds);
         }
+    }
+
+    /// Record a live session that has ended: its length, and `end` (client, error or shutdown).
+    pub(crate) fn session_ended(&self, end: &'static str, lasted: Duration) {
+        self.sessions
+            .with_label_values(&[end])
+            .observe(lasted.as_secs_f64());
     }
 
     pub(crate) fn set_ready(&self, ready: bool) {

@@ -8,7 +8,9 @@ use std::sync::mpsc;
 
 use common::call;
 use emoface_server::{Limits, ServeError, default_engine, serve_listener_loading};
+use futures_util::{SinkExt, StreamExt};
 use prometheus_parse::{Sample, Scrape, Value};
+use tokio_tungstenite::tungstenite::Message;
 
 async fn scrape(addr: SocketAddr) -> Vec<Sample> {
     let reply = call(addr, "GET", "/metrics", Vec::new()).await;
@@ -95,6 +97,41 @@ async fn metrics_count_requests_by_route_and_status_and_the_audio_animated() {
     assert_eq!(value(&m, "emoface_sessions_in_use", &[]), Some(0.0));
     let jobs = Limits::default().max_jobs as f64;
     assert_eq!(value(&m, "emoface_limit", &[("limit", "jobs")]), Some(jobs));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ended_live_sessions_are_timed_by_how_they_ended() {
+    let addr = common::start(Limits::default()).await;
+    let audio: Vec<u8> = (0..8_000)
+        .flat_map(|i| (((i as f32 * 0.05).sin() * 8000.0) as i16).to_le_bytes())
+        .collect();
+    // One that the client ends, one ended by a bad message, each read to its close.
+    for last in [r#"{"type":"end"}"#, r#"{"type":"dance"}"#] {
+        let mut socket = common::connect(addr, "").await;
+        socket
+            .send(Message::Binary(audio.clone().into()))
+            .await
+            .unwrap();
+        socket.send(Message::Text(last.into())).await.unwrap();
+        while let Some(Ok(_)) = socket.next().await {}
+    }
+    // Each is recorded once its close handshake is over, just after the client sees it.
+    let metric = "emoface_live_session_duration_seconds";
+    let since = std::time::Instant::now();
+    let m = loop {
+        let m = scrape(addr).await;
+        let both = ["client", "error"]
+            .iter()
+            .all(|end| value(&m, metric, &[("end", end)]).is_some());
+        if both || since.elapsed() > std::time::Duration::from_secs(10) {
+            break m;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    };
+    assert_eq!(value(&m, metric, &[("end", "client")]), Some(1.0));
+    assert_eq!(value(&m, metric, &[("end", "error")]), Some(1.0));
+    assert_eq!(value(&m, metric, &[("end", "shutdown")]), None);
+    assert_eq!(value(&m, "emoface_sessions_in_use", &[]), Some(0.0));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
