@@ -28,7 +28,6 @@ use emoface::audio::pcm::{PcmDecoder, PcmEncoding};
 use emoface::live::stream::LiveStream;
 use serde::Deserialize;
 use serde_json::json;
-
 use tokio::sync::watch;
 
 use crate::AppState;
