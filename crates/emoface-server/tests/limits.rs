@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
-use common::{Socket, connect, speech_bytes, start, start_with};
+use common::{Socket, connect, connect_when_free, healthy, speech_bytes, start, start_with};
 use emoface::animation::{Animation, Frame};
 use emoface::audio::Speech;
 use emoface::emotion::EmotionTrack;
@@ -318,18 +318,6 @@ async fn every_limit_answers_in_json() {
     assert!(e.contains("max_clip_s"), "{e}");
 }
 
-/// `/health` until it answers 200, for at most `within`.
-async fn healthy_within(addr: SocketAddr, within: Duration) -> bool {
-    let since = Instant::now();
-    while health(addr).await != 200 {
-        if since.elapsed() > within {
-            return false;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    true
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn slow_heads_time_out_and_connections_are_capped() {
     let addr = start(Limits {
@@ -399,7 +387,7 @@ async fn slow_heads_time_out_and_connections_are_capped() {
     assert_eq!(status, 503, "{error}");
     assert!(error.contains("too many open connections"), "{error}");
     drop(idle);
-    assert!(healthy_within(addr, Duration::from_secs(10)).await);
+    healthy(addr).await;
 
     // A live session is an open connection for as long as it lasts.
     let addr = start(Limits {
@@ -412,7 +400,7 @@ async fn slow_heads_time_out_and_connections_are_capped() {
         json_error(&raw_async(addr, b"GET /health HTTP/1.1\r\n\r\n".to_vec()).await);
     assert_eq!(status, 503, "{error}");
     drop(sessions);
-    assert!(healthy_within(addr, Duration::from_secs(10)).await);
+    healthy(addr).await;
 }
 
 /// The text messages until the server's close, and whether it sent a close frame; the stream is
@@ -478,14 +466,7 @@ async fn only_audio_keeps_a_session_open() {
     );
     assert!(elapsed < Duration::from_secs(3), "{elapsed:?}");
     // The one slot is free again once the closed session has let it go.
-    let since = Instant::now();
-    let mut again = loop {
-        match tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream")).await {
-            Ok((socket, _)) => break socket,
-            Err(e) => assert!(since.elapsed() < Duration::from_secs(10), "{e}"),
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
+    let mut again = connect_when_free(addr, "").await;
     let ready = match again.next().await {
         Some(Ok(Message::Text(t))) => serde_json::from_str::<serde_json::Value>(&t).unwrap(),
         other => panic!("{other:?}"),

@@ -117,17 +117,14 @@ async fn ended_live_sessions_are_timed_by_how_they_ended() {
     }
     // Each is recorded once its close handshake is over, just after the client sees it.
     let metric = "emoface_live_session_duration_seconds";
-    let since = std::time::Instant::now();
-    let m = loop {
+    let m = common::eventually("both sessions recorded", async || {
         let m = scrape(addr).await;
-        let both = ["client", "error"]
+        ["client", "error"]
             .iter()
-            .all(|end| value(&m, metric, &[("end", end)]).is_some());
-        if both || since.elapsed() > std::time::Duration::from_secs(10) {
-            break m;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-    };
+            .all(|end| value(&m, metric, &[("end", end)]).is_some())
+            .then_some(m)
+    })
+    .await;
     assert_eq!(value(&m, metric, &[("end", "client")]), Some(1.0));
     assert_eq!(value(&m, metric, &[("end", "error")]), Some(1.0));
     assert_eq!(value(&m, metric, &[("end", "shutdown")]), None);

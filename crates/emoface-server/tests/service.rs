@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 use std::time::Duration;
 
-use common::{Socket, call, connect, speech_bytes, start, start_with};
+use common::{Socket, call, connect, connect_when_free, speech_bytes, start, start_with};
 use emoface::engine::{AcousticEngine, Engine};
 use emoface::live::stream::LiveStream;
 use emoface::post::{self, PostSettings};
@@ -341,22 +341,8 @@ async fn live_sessions_are_limited_and_bad_messages_are_errors() {
     // (tungstenite answers the server's close frame while it reads on, to the end of the stream.)
     while let Some(Ok(_)) = first.next().await {}
     drop(first);
-    // The slot is released just after the connection closes: a 503 in between is retried.
-    let mut again = None;
-    for _ in 0..1000 {
-        match tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?emotion=happy")).await
-        {
-            Ok((socket, _)) => {
-                again = Some(socket);
-                break;
-            }
-            Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status() == 503 => {
-                tokio::task::yield_now().await
-            }
-            Err(e) => panic!("{e}"),
-        }
-    }
-    let mut again = again.expect("the slot came back after the session ended");
+    // The slot is released just after the connection closes: a 503 in between is asked again.
+    let mut again = connect_when_free(addr, "emotion=happy").await;
     assert_eq!(next_json(&mut again).await["type"], "ready");
     let bad = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/stream?encoding=mp3")).await;
     assert!(

@@ -45,6 +45,48 @@ pub async fn connect(addr: SocketAddr, query: &str) -> Socket {
     socket
 }
 
+/// Ask `check` every 20 ms until it gives a value, for at most 10 s: for a state that the server
+/// reaches just after the event a test saw (a slot freed once a closed connection is noticed).
+pub async fn eventually<T>(what: &str, mut check: impl AsyncFnMut() -> Option<T>) -> T {
+    let since = std::time::Instant::now();
+    loop {
+        if let Some(found) = check().await {
+            return found;
+        }
+        assert!(
+            since.elapsed() < std::time::Duration::from_secs(10),
+            "{what}: not within 10 s"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}
+
+/// A live session with `query`, once the server has a slot for it (a 503 is asked again).
+pub async fn connect_when_free(addr: SocketAddr, query: &str) -> Socket {
+    let url = format!("ws://{addr}/v1/stream?{query}");
+    eventually(
+        "a free live session slot",
+        async || match tokio_tungstenite::connect_async(&url).await {
+            Ok((socket, _)) => Some(socket),
+            Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status() == 503 => None,
+            Err(e) => panic!("{e}"),
+        },
+    )
+    .await
+}
+
+/// `/health` answers 200.
+pub async fn healthy(addr: SocketAddr) {
+    eventually("a 200 from /health", async || {
+        let status = tokio::task::spawn_blocking(move || request(addr, "GET", "/health", &[]))
+            .await
+            .unwrap()
+            .map_or(0, |r| r.status);
+        (status == 200).then_some(())
+    })
+    .await
+}
+
 /// One request through the blocking client, off the runtime's threads.
 pub async fn call(addr: SocketAddr, method: &'static str, path: &str, body: Vec<u8>) -> Reply {
     let path = path.to_string();
