@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{emoface, fixture, stderr};
+use common::{Server, emoface, fixture, stderr};
 
 use std::path::Path;
 use std::process::Command;
@@ -540,37 +540,8 @@ fn a_fitted_blink_settings_file_changes_the_blink_rate() {
 
 #[test]
 fn serve_answers_on_loopback_and_stops_gracefully_on_sigterm() {
-    use std::io::{BufRead, BufReader};
-    /// Kills the server if the test fails before it stops it, so no process outlives the test.
-    struct Server(std::process::Child);
-    impl Drop for Server {
-        fn drop(&mut self) {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-    let mut server = Server(
-        Command::new(env!("CARGO_BIN_EXE_emoface"))
-            .args(["serve", "--addr", "127.0.0.1:0"])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let child = &mut server.0;
-    let mut line = String::new();
-    BufReader::new(child.stderr.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr: std::net::SocketAddr = line
-        .split("http://")
-        .nth(1)
-        .unwrap()
-        .split_whitespace()
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let server = Server::start(&[]);
+    let addr = server.addr;
     let reply = emoface_server::client::request(addr, "GET", "/health", &[]).unwrap();
     assert_eq!(reply.status, 200);
     let clip = std::fs::read(fixture("speech/speech_16k.wav")).unwrap();
@@ -581,12 +552,9 @@ fn serve_answers_on_loopback_and_stops_gracefully_on_sigterm() {
     let (n, _) = wav_samples(&fixture("speech/speech_16k.wav"));
     assert_eq!(reply.text().lines().count(), n * 60 / 16000);
     // SIGTERM: the server finishes and exits cleanly.
-    let status = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    assert!(child.wait().unwrap().success());
+    server.sigterm();
+    let (status, log) = server.wait();
+    assert!(status.success(), "{status:?}: {log}");
 }
 
 #[test]

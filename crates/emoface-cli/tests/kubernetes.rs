@@ -5,12 +5,12 @@
 
 mod common;
 
-use common::{emoface, help_default, speech, stderr};
+use common::{Server, emoface, help_default, speech, stderr};
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::io::{Read, Write};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use emoface_server::client::request;
@@ -228,53 +228,14 @@ fn the_pod_s_grace_period_covers_the_drain_and_a_request_in_flight() {
     );
 }
 
-/// `emoface serve` with `args` on a free port, once its engine serves: the process, its address,
-/// and its standard error, read to the end on a thread (so that the server never writes to a
-/// closed pipe).
-fn serve(args: &[&str]) -> (Child, SocketAddr, std::thread::JoinHandle<String>) {
-    let mut server = Command::new(env!("CARGO_BIN_EXE_emoface"))
-        .args(["serve", "--addr", "127.0.0.1:0"])
-        .args(args)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let lines = BufReader::new(server.stderr.take().unwrap()).lines();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let log = std::thread::spawn(move || {
-        let mut log = String::new();
-        for line in lines.map_while(Result::ok) {
-            // The server says where it listens once its engine serves.
-            if let Some(rest) = line.split("http://").nth(1) {
-                let _ = tx.send(rest.split_whitespace().next().unwrap_or("").to_string());
-            }
-            log.push_str(&line);
-            log.push('\n');
-        }
-        log
-    });
-    let addr = rx
-        .recv_timeout(Duration::from_secs(60))
-        .expect("the server says where it listens")
-        .parse()
-        .unwrap();
-    (server, addr, log)
-}
-
-fn sigterm(server: &Child) {
-    let killed = Command::new("kill")
-        .args(["-TERM", &server.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
-}
-
 #[cfg(unix)]
 #[test]
 fn after_sigterm_the_service_is_not_ready_but_serves_until_it_has_drained() {
-    let (mut server, addr, log) = serve(&["--drain-s", "3"]);
+    let server = Server::start(&["--drain-s", "3"]);
+    let addr = server.addr;
     let get = |path: &str| request(addr, "GET", path, b"").unwrap();
     assert_eq!(get("/ready").status, 200);
-    sigterm(&server);
+    server.sigterm();
     let since = Instant::now();
     let ready = loop {
         let ready = get("/ready");
@@ -289,8 +250,8 @@ fn after_sigterm_the_service_is_not_ready_but_serves_until_it_has_drained() {
     let clip = std::fs::read(speech("speech_16k.wav")).unwrap();
     let work = request(addr, "POST", "/v1/animate", &clip).unwrap();
     assert_eq!(work.status, 200, "{}", work.text());
-    let status = server.wait().unwrap();
-    assert!(status.success(), "{status:?}: {}", log.join().unwrap());
+    let (status, log) = server.wait();
+    assert!(status.success(), "{status:?}: {log}");
 }
 
 /// The next text message of a live session, as JSON.
@@ -307,7 +268,8 @@ fn next_json(socket: &mut WebSocket<TcpStream>) -> serde_json::Value {
 #[cfg(unix)]
 #[test]
 fn sigterm_during_a_request_and_a_live_session_lets_both_finish() {
-    let (mut server, addr, log) = serve(&[]);
+    let server = Server::start(&[]);
+    let addr = server.addr;
     let clip = std::fs::read(speech("speech_16k.wav")).unwrap();
     let (half, rest) = clip.split_at(clip.len() / 2);
 
@@ -337,7 +299,7 @@ fn sigterm_during_a_request_and_a_live_session_lets_both_finish() {
     assert_eq!(first["type"], "frames", "{first}");
     let mut frames = first["frames"].as_array().unwrap().len();
 
-    sigterm(&server);
+    server.sigterm();
     // The session gets the rest of its frames, an end that says why, and a close: 1001, going away.
     let end = loop {
         let m = next_json(&mut session);
@@ -380,6 +342,6 @@ fn sigterm_during_a_request_and_a_live_session_lets_both_finish() {
         "{body:.200}"
     );
 
-    let status = server.wait().unwrap();
-    assert!(status.success(), "{status:?}: {}", log.join().unwrap());
+    let (status, log) = server.wait();
+    assert!(status.success(), "{status:?}: {log}");
 }

@@ -1,8 +1,11 @@
 //! Helpers shared by the binary's integration tests.
 #![allow(dead_code)] // each test file uses its own subset
 
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::time::Duration;
 
 /// A file under the library's committed test fixtures.
 pub fn fixture(path: &str) -> PathBuf {
@@ -87,4 +90,76 @@ pub fn help_default(command: &str, flag: &str) -> String {
         .unwrap_or_else(|| panic!("{command} {named} shows no default: {entry}"))
         .1;
     value[..value.find(']').unwrap()].to_string()
+}
+
+/// `emoface serve` on a free loopback port, killed if the test ends before it stops.
+pub struct Server {
+    child: Child,
+    pub addr: SocketAddr,
+    log: Option<std::thread::JoinHandle<String>>,
+}
+
+impl Server {
+    /// Start it with `args` and wait until its engine serves. Its standard error is read to the
+    /// end on a thread, so that the server never writes to a closed pipe.
+    pub fn start(args: &[&str]) -> Server {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_emoface"))
+            .args(["serve", "--addr", "127.0.0.1:0"])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let lines = BufReader::new(child.stderr.take().unwrap()).lines();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let log = std::thread::spawn(move || {
+            let mut log = String::new();
+            for line in lines.map_while(Result::ok) {
+                // The server says where it listens once its engine serves.
+                if let Some(rest) = line.split("http://").nth(1) {
+                    let _ = tx.send(rest.split_whitespace().next().unwrap_or("").to_string());
+                }
+                log.push_str(&line);
+                log.push('\n');
+            }
+            log
+        });
+        let addr = rx
+            .recv_timeout(Duration::from_secs(60))
+            .expect("the server says where it listens")
+            .parse()
+            .unwrap();
+        Server {
+            child,
+            addr,
+            log: Some(log),
+        }
+    }
+
+    /// Send it SIGTERM.
+    pub fn sigterm(&self) {
+        let sent = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+    }
+
+    /// Wait for it to exit: its status and standard error.
+    pub fn wait(mut self) -> (ExitStatus, String) {
+        let status = self.child.wait().unwrap();
+        let log = self
+            .log
+            .take()
+            .map(|l| l.join().unwrap())
+            .unwrap_or_default();
+        (status, log)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
