@@ -97,8 +97,20 @@ pub fn eval(args: EvalArgs) -> Result<()> {
 }
 
 /// The engines of the `--model`s, in order.
-fn engines(models: &[PathBuf]) -> Result<Vec<Box<dyn Engine>>> {
-    models.iter().map(|m| engine(m)).collect()
+/// Load `models`, then run `evaluate` on them over `clips` clips under a progress bar `doing`,
+/// which is cleared before any error is printed, so that the error line stands alone.
+fn measure<T>(
+    models: &[PathBuf],
+    clips: usize,
+    doing: &str,
+    evaluate: impl FnOnce(&[&dyn Engine], &mut dyn FnMut(usize, usize)) -> T,
+) -> Result<T> {
+    let engines: Vec<Box<dyn Engine>> = models.iter().map(|m| engine(m)).collect::<Result<_>>()?;
+    let bar = clip_bar(clips, format!("{doing} {} model(s)", engines.len()));
+    let engine_refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
+    let result = evaluate(&engine_refs, &mut |done, _| bar.set_position(done as u64));
+    bar.finish_and_clear();
+    Ok(result)
 }
 
 /// Write `doc` as JSON to `--json`'s file, and either the table or (for `--json -`) the JSON to
@@ -129,17 +141,12 @@ fn emit<T: Serialize>(
 fn eval_dataset(args: &EvalArgs, models: &[PathBuf]) -> Result<()> {
     // The listing is cheap and a model can take seconds to load: a bad data path fails first.
     let dataset = Dataset::open(&args.data)?;
-    let engines = engines(models)?;
-    let bar = clip_bar(
+    let result = measure(
+        models,
         dataset.clips.len(),
-        format!("evaluating {} model(s)", engines.len()),
-    );
-    let engine_refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
-    let result = emoface_train::evaluate(&dataset, &engine_refs, &mut |done, _| {
-        bar.set_position(done as u64)
-    });
-    // Cleared before any error is printed, so the error line stands alone.
-    bar.finish_and_clear();
+        "evaluating",
+        |engines, progress| emoface_train::evaluate(&dataset, engines, progress),
+    )?;
     let reports = result.map_err(|e| match e {
         emoface_train::Error::Invalid { .. } => anyhow!(
             "{e}; `emoface dataset check {}` lists them all",
@@ -288,17 +295,12 @@ fn eval_lip_sync(
     data: Performance,
     kind: &'static str,
 ) -> Result<()> {
-    let engines = engines(models)?;
-    let bar = clip_bar(
+    let reports = measure(
+        models,
         data.clips.len(),
-        format!("measuring lip sync of {} model(s)", engines.len()),
-    );
-    let engine_refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
-    let result = lipsync::evaluate(&data, &engine_refs, &mut |done, _| {
-        bar.set_position(done as u64)
-    });
-    bar.finish_and_clear();
-    let reports = result?;
+        "measuring lip sync of",
+        |engines, progress| lipsync::evaluate(&data, engines, progress),
+    )??;
     let labels: Vec<String> = models.iter().map(|m| m.display().to_string()).collect();
     let doc = LipSyncJson {
         data: &args.data,
