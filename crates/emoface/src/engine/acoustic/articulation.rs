@@ -8,8 +8,9 @@
 use super::features::{FrameFeatures, SPECTRAL_BANDS};
 use super::model::Shape;
 
-/// What one frame tells, relative to the speaker and the room. The first three are the learned
-/// model's inputs; the rest drive the parts of the mouth the model does not.
+/// What one frame tells, relative to the speaker and the room. The levels, the spectral bands and the
+/// formants are the learned model's inputs; activity is too, averaged over spans; the rest drive the
+/// parts of the mouth the model does not.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Cues {
     /// Speech-band (300-4000 Hz) level against the speaker's level, dB, floored at -50.
@@ -28,8 +29,12 @@ pub struct Cues {
     pub nasal: f32,
     /// Pitch and loudness accent (stressed syllables).
     pub accent: f32,
-    /// A rounded vowel (o, u): F2 low against the speaker's mean without the high F1 of an open /a/.
-    pub rounded: f32,
+    /// How surely the frame is voiced speech, 0 to 1.
+    pub voiced: f32,
+    /// F1 against the speaker's mean F1, as a natural log, times `voiced` (0 where no formant was found).
+    pub f1_rel: f32,
+    /// F2 against the speaker's mean F2 likewise: low for rounded and back vowels, high for spread ones.
+    pub f2_rel: f32,
 }
 
 /// The mouth's state in one frame, each part from 0 to 1.
@@ -59,13 +64,11 @@ const REST_CLOSE: f32 = 0.15;
 /// How much frication closes the jaw the model opened: a loud /s/ is as loud as a vowel, but the teeth
 /// come together for it. Half, because more lowered jaw r on the real performances (0.836 -> 0.832).
 const FRICATIVE_SHUT: f32 = 0.5;
-/// How much a spread vowel (high F2: i, e) takes from the model's rounding. Half: fully, English
-/// rounding r rose 0.232 -> 0.286 but Mandarin's fell 0.461 -> 0.433, its /y/ being rounded and spread.
-const SPREAD_UNROUNDS: f32 = 0.5;
-/// Weight of the formant cue of a rounded vowel added to the model's rounding, so that a sustained /u/
-/// purses the lips; the model alone purses them little (its rounding is mostly speech activity, as the
-/// performances' rounding is), and more of the cue lowered rounding r on them (0.459 -> 0.448 at 0.5).
-const ROUNDED_VOWEL: f32 = 0.3;
+/// How much a spread vowel (high F2: i, e) takes from the model's rounding. A quarter: the model reads
+/// the formants itself, and on the real performances rounding r was 0.471 (Mandarin) and 0.364
+/// (English) without this, 0.467 and 0.371 at a quarter, 0.460 and 0.376 at a half; Mandarin's /y/ is
+/// rounded and spread at once.
+const SPREAD_UNROUNDS: f32 = 0.25;
 
 impl Articulation {
     /// The articulation of a frame from the model's shape, the frame's cues, and `around`: how surely
@@ -82,9 +85,7 @@ impl Articulation {
         let close = (REST_CLOSE * (1.0 - active.max(around)) + closure).clamp(0.0, 1.0);
         Articulation {
             open,
-            round: (shape.round * (1.0 - SPREAD_UNROUNDS * cues.spread)
-                + ROUNDED_VOWEL * cues.rounded)
-                .clamp(0.0, 1.0),
+            round: (shape.round * (1.0 - SPREAD_UNROUNDS * cues.spread)).clamp(0.0, 1.0),
             spread: cues.spread * (1.0 - shape.round),
             close,
             fricative: cues.fricative,
@@ -183,14 +184,14 @@ impl Tracker {
             smoothstep((10.0 * (low / (son + 1e-12)).log10() - 14.0) / 10.0) * f.voicing * activity;
 
         let voiced = smoothstep((f.voicing - 0.45) / 0.3) * activity;
-        let (mut spread, mut rounded) = (0.0, 0.0);
+        let (mut spread, mut f1_rel, mut f2_rel) = (0.0, 0.0, 0.0);
         if voiced > 0.0 && f.f1_hz > 0.0 && f.f2_hz > 0.0 {
             // The references adapt over seconds, to the speaker rather than to the current vowel.
             self.f1_ref += 0.005 * voiced * (f.f1_hz - self.f1_ref);
             self.f2_ref += 0.005 * voiced * (f.f2_hz - self.f2_ref);
             let (f1, f2) = (f.f1_hz / self.f1_ref, f.f2_hz / self.f2_ref);
             spread = smoothstep((f2 - 1.1) / 0.35) * voiced;
-            rounded = smoothstep((0.8 - f2) / 0.2) * smoothstep((1.3 - f1) / 0.3) * voiced;
+            (f1_rel, f2_rel) = (f1.ln() * voiced, f2.ln() * voiced);
         }
 
         self.speech_slow += 0.12 * (speech_rel - self.speech_slow);
@@ -211,7 +212,9 @@ impl Tracker {
             postalveolar,
             nasal,
             accent: accent.clamp(0.0, 1.0),
-            rounded,
+            voiced,
+            f1_rel,
+            f2_rel,
         }
     }
 }

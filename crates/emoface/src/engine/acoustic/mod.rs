@@ -5,12 +5,13 @@
 //!    level, six mel-spaced band energies, band energies for frication and nasality, voicing and F0
 //!    from the autocorrelation, and F1/F2 from the peaks of a 16th-order LPC envelope.
 //! 2. [`articulation`]: causal trackers of the noise floor, the speaker's level and mean formants turn
-//!    those into speaker-normalised cues: levels relative to the speaker, speech activity, frication,
-//!    nasality, spreading, accent.
+//!    those into speaker-normalised cues: levels and formants relative to the speaker's, voicing,
+//!    speech activity, frication, nasality, spreading, accent.
 //! 3. [`model`]: a linear readout, fitted on real performances (an artist's animation of Mandarin
 //!    speech, video-tracked English speakers), reads jaw opening and lip rounding from the cues of
-//!    the frames around each frame (100 ms either side, and whether speech comes or ends within
-//!    250 ms). Closure, spreading and frication are added from the frame's cues.
+//!    the frames around each frame (150 ms before to 100 ms after, whether speech comes within 100 ms
+//!    and how much was heard in the 500 ms before). Closure, spreading and frication are added from the
+//!    frame's cues.
 //! 4. [`expression`]: articulation maps to about 40 mouth controls; each emotion adds an expression over
 //!    the whole face that leaves the lips free to articulate, and scales articulation (angry speech is
 //!    wider, sad speech smaller), blended by the emotion track's per-frame weights. Every value is

@@ -7,7 +7,7 @@
 //! data they were fitted on and their held-out figures.
 //!
 //! Why linear: it is as good as gradient-boosted trees and a small convolutional network on held-out
-//! speakers here, costs about a hundred multiply-adds a frame, and stays exactly streamable.
+//! speakers here, costs about 340 multiply-adds a frame, and stays exactly streamable.
 
 use std::sync::OnceLock;
 
@@ -17,9 +17,12 @@ use super::articulation::Cues;
 use super::features::SPECTRAL_BANDS;
 
 /// Values each frame contributes to the stacked inputs: the speech level and the spectral bands,
-/// relative to the speaker's level. (Frication, nasality and spreading as inputs too made the held-out
-/// figures no better and the cross-corpus ones worse.)
-pub const CUES_PER_FRAME: usize = 1 + SPECTRAL_BANDS;
+/// relative to the speaker's level, then voicing and F1 and F2 relative to the speaker's. The formants
+/// raised every held-out figure of `scripts/train_acoustic_model.py` (rounding r 0.394 -> 0.411 on the
+/// Mandarin performances, 0.216 -> 0.291 on the English ones; jaw r 0.832 -> 0.835 and 0.722 -> 0.747);
+/// F3 as well lowered rounding r again (by 0.01 and 0.04). Frication, nasality and spreading as inputs
+/// made the held-out figures no better and the cross-corpus ones worse.
+pub const CUES_PER_FRAME: usize = 1 + SPECTRAL_BANDS + 3;
 
 /// Which frames around frame `t` the readout sees.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -88,6 +91,7 @@ impl InputLayout {
             let c = cue(t + i64::from(o));
             out.push(c.speech_rel);
             out.extend_from_slice(&c.spectral_rel);
+            out.extend([c.voiced, c.f1_rel, c.f2_rel]);
         }
         let now = cue(t).activity;
         for &(a, b) in &self.activity_spans {
@@ -181,6 +185,9 @@ mod tests {
             speech_rel,
             spectral_rel: std::array::from_fn(|i| speech_rel - i as f32),
             activity,
+            voiced: activity,
+            f1_rel: speech_rel / 100.0,
+            f2_rel: -speech_rel / 100.0,
             ..Cues::default()
         }
     }
@@ -201,8 +208,13 @@ mod tests {
         ];
         let mut out = Vec::new();
         layout.inputs(1, |j| &frames[j as usize], &mut out);
-        let mut expected = vec![-10.0, -10.0, -11.0, -12.0, -13.0, -14.0, -15.0];
-        expected.extend([-30.0, -30.0, -31.0, -32.0, -33.0, -34.0, -35.0]);
+        // Per offset: the level, the bands, voicing, F1 and F2.
+        let mut expected = vec![
+            -10.0, -10.0, -11.0, -12.0, -13.0, -14.0, -15.0, 0.2, -0.1, 0.1,
+        ];
+        expected.extend([
+            -30.0, -30.0, -31.0, -32.0, -33.0, -34.0, -35.0, 0.6, -0.3, 0.3,
+        ]);
         // Activity of frames 2 and 3, and that mean times frame 1's own activity.
         expected.extend([0.7, 0.7 * 0.4]);
         assert_eq!(out.len(), expected.len());
