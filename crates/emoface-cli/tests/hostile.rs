@@ -205,33 +205,45 @@ fn a_command_cleans_the_temporary_files_of_killed_runs() {
     let r = emoface(&["export", s(&out), "-o", s(&dir.path().join("face.anim"))]);
     assert!(r.status.success(), "{}", stderr(&r));
     assert!(!stale.exists());
-    // Really killed: an animate stopped with SIGKILL while it runs leaves nothing that the next
-    // run does not remove.
-    let long = dir.path().join("long.wav");
-    write_wav(
-        &long,
-        false,
-        (0..16_000 * 60).map(|i| ((i as f32 * 0.07).sin() * 8000.0) as i16),
-    );
+    // Really killed: an animate stopped with SIGKILL while its temporary file exists leaves nothing
+    // that the next run does not remove. The kill must land while the file is there: a run that
+    // finished first is tried again on a longer clip, and a run never seen writing fails the test.
     let killed_out = dir.path().join("killed.html");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_emoface"))
-        .args(["animate", s(&long), "-o", s(&killed_out)])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(60) {
-        let temp = std::fs::read_dir(dir.path())
+    let temp_exists = || {
+        std::fs::read_dir(dir.path())
             .unwrap()
             .flatten()
-            .any(|e| e.file_name().to_string_lossy().ends_with(".tmp"));
-        if temp || child.try_wait().unwrap().is_some() {
-            break;
+            .any(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+    };
+    let killed_while_writing = [60, 240, 600].into_iter().any(|seconds| {
+        let long = dir.path().join("long.wav");
+        write_wav(
+            &long,
+            false,
+            (0..16_000 * seconds).map(|i| ((i as f32 * 0.07).sin() * 8000.0) as i16),
+        );
+        let mut child = Command::new(env!("CARGO_BIN_EXE_emoface"))
+            .args(["animate", s(&long), "-o", s(&killed_out)])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let start = Instant::now();
+        let mut seen = false;
+        while start.elapsed() < Duration::from_secs(120) && !seen {
+            seen = temp_exists();
+            if !seen && child.try_wait().unwrap().is_some() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
         }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    let _ = child.kill();
-    child.wait().unwrap();
+        let _ = child.kill();
+        child.wait().unwrap();
+        seen && temp_exists()
+    });
+    assert!(
+        killed_while_writing,
+        "no run was killed while its temporary file existed"
+    );
     let r = emoface(&["animate", s(&speech("speech_16k.wav")), "-o", s(&out)]);
     assert!(r.status.success());
     let left: Vec<_> = std::fs::read_dir(dir.path())
