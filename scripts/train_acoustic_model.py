@@ -2,6 +2,7 @@
 """Fit the weights-free engine's articulation model on real performances.
 
     scripts/train_acoustic_model.py DATA_DIR [--inputs-bin EXAMPLE] [--out MODEL.json] [--grid-weight W]
+                                    [--noise-db 30,20] [--noise-weight 0.25]
 
 DATA_DIR holds MANIFEST.csv in the layout of ../shared/realdata (audio, curves, set, fps, jaw,
 rounding). The inputs of every 60 fps frame come from the engine itself: the example
@@ -15,9 +16,16 @@ alike); the readout maps back to the first set's scale, 1 = its 99th percentile.
 on standardised inputs, frames of the smaller set weighted up (--grid-weight) so that both kinds of
 performance count.
 
+Noise: each clip is also fitted with white noise added at each --noise-db below its speech level
+(the RMS of its louder half of samples), those copies' frames weighted --noise-weight. Fitted on
+clean speech alone, the readout leaned on the formants so much that noise 20 dB down took its
+rounding r on the Mandarin performances from 0.41 to 0.15 (held out); with the copies it stays near
+0.38, for 0.005 of rounding r on clean speech.
+
 Held-out figures (written into the model file): each facegood clip predicted by a model fitted on
-the other clips (and all of grid), each grid speaker by a model fitted without that speaker, and,
-across corpora, grid predicted by a model fitted on facegood alone. They are measured on the raw
+the other clips (and all of grid), each grid speaker by a model fitted without that speaker (and
+without any noisy copy of them), on clean speech and with the loudest noise; and, across corpora,
+grid predicted by a model fitted on facegood alone. They are measured on the raw
 readout smoothed like the engine's output (Savitzky-Golay 15/3), with score.py's correlation and
 lag search; the engine's own figures come from score.py on the built binary.
 Needs numpy and scipy.
@@ -25,6 +33,7 @@ Needs numpy and scipy.
 import argparse, csv, json, os, subprocess, sys, tempfile
 
 import numpy as np
+from scipy.io import wavfile
 from scipy.signal import savgol_filter
 
 # Cues of the frames from 150 ms before to 100 ms after, and whether speech was heard in the 100 ms
@@ -51,14 +60,37 @@ def read_clips(data):
     return clips
 
 
-def load_inputs(clips, example):
+def noisy_copies(clips, noise_db, tmp):
+    """Each clip with white noise at each level below its speech level, as 16-bit WAVs in tmp."""
+    paths = []
+    for i, c in enumerate(clips):
+        rate, a = wavfile.read(c["audio"])
+        scale = -float(np.iinfo(a.dtype).min) if np.issubdtype(a.dtype, np.integer) else 1.0
+        a = a.astype(np.float64) / scale
+        if a.ndim == 2:
+            a = a.mean(1)
+        loud = np.abs(a) > np.median(np.abs(a))
+        level = np.sqrt(np.mean(a[loud] ** 2))
+        for db in noise_db:
+            rng = np.random.default_rng([i, int(db)])
+            noisy = np.clip(a + rng.standard_normal(len(a)) * level * 10 ** (-db / 20), -1, 1)
+            path = os.path.join(tmp, f"{c['name']}_noise{db:g}.wav")
+            wavfile.write(path, rate, np.round(noisy * 32767).astype(np.int16))
+            paths.append(path)
+    return paths
+
+
+def load_inputs(clips, example, noise_db):
     tmp = tempfile.mkdtemp()
     layout = os.path.join(tmp, "layout.json")
     json.dump(LAYOUT, open(layout, "w"))
-    subprocess.run([example, layout, tmp] + [c["audio"] for c in clips], check=True)
+    audio = [c["audio"] for c in clips] + noisy_copies(clips, noise_db, tmp)
+    subprocess.run([example, layout, tmp] + audio, check=True)
     silence = np.load(os.path.join(tmp, "_silence.npy")).astype(np.float64)
+    read = lambda stem: np.load(os.path.join(tmp, stem + ".npy")).astype(np.float64)
     for c in clips:
-        c["x"] = np.load(os.path.join(tmp, c["name"] + ".npy")).astype(np.float64)
+        c["x"] = read(c["name"])
+        c["x_noisy"] = {db: read(f"{c['name']}_noise{db:g}") for db in noise_db}
         grid = np.arange(len(c["x"])) / 60.0
         c["y_jaw"] = np.interp(grid, c["times"], c["jaw"])
         c["y_round"] = np.interp(grid, c["times"], c["round"])
@@ -78,16 +110,18 @@ def standardise_targets(clips):
     return scale
 
 
-def fit(train, grid_weight):
-    X = np.concatenate([c["x"] for c in train])
-    w = np.concatenate([np.full(len(c["x"]), grid_weight if c["set"] == "grid" else 1.0) for c in train])
+def fit(train, grid_weight, noise_weight):
+    """Ridge readouts on the clips in train and their noisy copies."""
+    copies = [(c, c["x"], 1.0) for c in train] + [(c, x, noise_weight) for c in train for x in c["x_noisy"].values()]
+    X = np.concatenate([x for _, x, _ in copies])
+    w = np.concatenate([np.full(len(x), cw * (grid_weight if c["set"] == "grid" else 1.0)) for c, x, cw in copies])
     m, s = X.mean(0), X.std(0) + 1e-6
     Z = np.concatenate([(X - m) / s, np.ones((len(X), 1))], 1)
     A = (Z * w[:, None]).T @ Z + LAMBDA * w.sum() * np.eye(Z.shape[1])
     A[-1, -1] -= LAMBDA * w.sum()  # the intercept is not penalised
     out = {}
     for k in ("jaw", "round"):
-        y = np.concatenate([c["z_" + k] for c in train])
+        y = np.concatenate([c["z_" + k] for c, _, _ in copies])
         beta = np.linalg.solve(A, (Z * w[:, None]).T @ y)
         out[k] = (beta[:-1] / s, beta[-1] - (beta[:-1] / s) @ m)
     return out
@@ -97,9 +131,11 @@ def corr(a, b):
     return float(np.corrcoef(a, b)[0, 1]) if a.std() > 1e-9 and b.std() > 1e-9 else 0.0
 
 
-def score(c, model):
-    """score.py's figures on the readout, smoothed as the engine's output is."""
-    pred = {k: savgol_filter(c["x"] @ w + b, 15, 3, mode="nearest") for k, (w, b) in model.items()}
+def score(c, model, x=None):
+    """score.py's figures on the readout (of inputs x, by default the clip's own), smoothed as the
+    engine's output is."""
+    x = c["x"] if x is None else x
+    pred = {k: savgol_filter(x @ w + b, 15, 3, mode="nearest") for k, (w, b) in model.items()}
     grid = np.arange(len(c["x"])) / 60.0
     at = lambda v, shift=0.0: np.interp(c["times"] - shift, grid, v)
     lags = list(range(-200, 201, 10))
@@ -119,13 +155,17 @@ def set_means(scores):
     return out
 
 
-def held_out(clips, grid_weight):
-    """Each clip scored by a model that never saw it, nor its speaker when the set has several."""
-    scores = []
+def held_out(clips, grid_weight, noise_weight, noise_db):
+    """Each clip scored by a model that never saw it, nor its speaker when the set has several: on
+    the clean clip, and with noise at noise_db (None: no noisy figures)."""
+    clean, noisy = [], []
     for c in clips:
         same_speaker = lambda x: x["set"] == c["set"] and (x is c or (c["set"] == "grid" and x["speaker"] == c["speaker"]))
-        scores.append(score(c, fit([x for x in clips if not same_speaker(x)], grid_weight)))
-    return scores
+        model = fit([x for x in clips if not same_speaker(x)], grid_weight, noise_weight)
+        clean.append(score(c, model))
+        if noise_db is not None:
+            noisy.append(score(c, model, c["x_noisy"][noise_db]))
+    return clean, noisy
 
 
 def main():
@@ -134,24 +174,31 @@ def main():
     p.add_argument("--inputs-bin", default="target/release/examples/articulation_inputs")
     p.add_argument("--out", default="crates/emoface/src/engine/acoustic/articulation_model.json")
     p.add_argument("--grid-weight", type=float, default=10.0)
+    p.add_argument("--noise-db", type=lambda v: [float(x) for x in v.split(",") if x], default=[30.0, 20.0],
+                   help="levels below the speech of the noisy copies, dB, comma-separated ('' for none)")
+    p.add_argument("--noise-weight", type=float, default=0.25)
     p.add_argument("--layout", type=json.loads, help="input layout as JSON (default: the one above)")
     o = p.parse_args()
     if o.layout:
         LAYOUT.clear()
         LAYOUT.update(o.layout)
     clips = read_clips(o.data)
-    silence = load_inputs(clips, o.inputs_bin)
+    silence = load_inputs(clips, o.inputs_bin, o.noise_db)
     scale = standardise_targets(clips)
     first = clips[0]["set"]
 
-    loo = held_out(clips, o.grid_weight)
-    fg_only = [score(c, fit([x for x in clips if x["set"] == first], o.grid_weight)) for c in clips if c["set"] != first]
+    loudest = min(o.noise_db) if o.noise_db else None
+    loo, loo_noisy = held_out(clips, o.grid_weight, o.noise_weight, loudest)
+    fg_model = fit([x for x in clips if x["set"] == first], o.grid_weight, o.noise_weight)
+    fg_only = [score(c, fg_model) for c in clips if c["set"] != first]
     for x in loo:
         print(f"held out  {x['set']:9s} {x['clip']:12s} jaw r {x['jaw_r']:.3f}  rounding r {x['rounding_r']:.3f}  lag {x['lag_ms']:+d} ms")
     print("held out, per set:", set_means(loo))
+    if loo_noisy:
+        print(f"held out, noise {loudest:g} dB down, per set:", set_means(loo_noisy))
     print(f"fitted on {first} alone, per set:", set_means(fg_only))
 
-    model = fit(clips, o.grid_weight)
+    model = fit(clips, o.grid_weight, o.noise_weight)
     readouts = {}
     gains = {}
     for k, name in (("jaw", "open"), ("round", "round")):
@@ -175,9 +222,12 @@ def main():
         "trained_on": sorted({f"{c['set']}: {c['speaker']}" for c in clips}),
         "frames": int(sum(len(c["x"]) for c in clips)),
         "grid_weight": o.grid_weight,
+        "noise_db": o.noise_db,
+        "noise_weight": o.noise_weight,
         "ridge_lambda": LAMBDA,
         "readout_gains": {k: round(float(v), 3) for k, v in gains.items()},
-        "held_out": {"per_set": set_means(loo), "fitted_on_" + first + "_alone": set_means(fg_only)},
+        "held_out": {"per_set": set_means(loo), "fitted_on_" + first + "_alone": set_means(fg_only),
+                     **({f"noise_{loudest:g}_db_down": set_means(loo_noisy)} if loo_noisy else {})},
         "layout": LAYOUT,
         "readouts": readouts,
     }

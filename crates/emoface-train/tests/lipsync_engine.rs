@@ -33,8 +33,8 @@ fn the_jaw_follows_real_performances_in_time_and_beats_loudness() {
     let reports = lipsync::evaluate(&data, &[&AcousticEngine::default()], &mut |_, _| {}).unwrap();
     for set in ["facegood", "grid"] {
         let figures = reports[0].set(set).unwrap();
-        // Measured when the readout was fitted: facegood jaw r 0.837, rounding 0.535, lag +10 ms,
-        // envelope 0.765; grid 0.842, 0.574, -10 ms, envelope 0.601.
+        // Measured when the readout was fitted: facegood jaw r 0.838, rounding 0.536, lag +10 ms,
+        // envelope 0.765; grid 0.841, 0.556, -10 ms, envelope 0.601.
         assert!(figures.jaw_r > 0.8, "{set}: jaw r {}", figures.jaw_r);
         assert!(
             figures.lag_ms.abs() <= 20.0,
@@ -85,7 +85,7 @@ fn a_quiet_recording_animates_as_a_loud_one() {
 }
 
 #[test]
-fn room_noise_under_the_speech_keeps_the_jaw_on_it() {
+fn room_noise_under_the_speech_keeps_the_jaw_and_lips_on_it() {
     let (clip, speech) = facegood();
     let clean = score(&clip, &speech);
     // White noise 20 dB below the speech's RMS level: a quiet room, a cheap microphone.
@@ -110,5 +110,14 @@ fn room_noise_under_the_speech_keeps_the_jaw_on_it() {
         clean.jaw_r,
         noisy.jaw_r,
         noisy.lag_ms
+    );
+    // The formants the readout reads blur in noise. Measured when the readout was fitted (on noisy
+    // copies too): rounding r 0.536 clean, 0.419 here; the engine before it read formants 0.532 and
+    // 0.476; a readout with formants fitted on clean speech alone 0.532 and 0.212.
+    assert!(
+        noisy.rounding_r > clean.rounding_r - 0.15,
+        "rounding r {} clean, {} with noise 20 dB down",
+        clean.rounding_r,
+        noisy.rounding_r
     );
 }

@@ -263,9 +263,16 @@ fn an_angry_face_still_articulates_and_presses_its_lips_only_between_vowels() {
         mean_of(&open),
         mean_of(&shut)
     );
-    // Lips together no more than an artist's angry take has them on average (about 0.07).
-    let together = mean(&both(&angry, "mouth_lipsTogetherD"));
-    assert!(together < 0.12, "lips together {together} on average");
+    // The expression adds little to the lips' closing: lips together on average (closures and the
+    // light rest contact of neutral speech included) at most 0.02 above neutral speech's. An artist's
+    // angry take averages about 0.07; the angry expression before issue 17 held 0.33.
+    let together = |anim: &Animation| mean(&both(anim, "mouth_lipsTogetherD"));
+    assert!(
+        together(&angry) < together(&neutral) + 0.02 && together(&angry) < 0.15,
+        "lips together {} on average when angry, {} when neutral",
+        together(&angry),
+        together(&neutral)
+    );
 }
 
 #[test]

@@ -64,11 +64,11 @@ const REST_CLOSE: f32 = 0.15;
 /// How much frication closes the jaw the model opened: a loud /s/ is as loud as a vowel, but the teeth
 /// come together for it. Half, because more lowered jaw r on the real performances (0.836 -> 0.832).
 const FRICATIVE_SHUT: f32 = 0.5;
-/// How much a spread vowel (high F2: i, e) takes from the model's rounding. A quarter: the model reads
-/// the formants itself, and on the real performances rounding r was 0.471 (Mandarin) and 0.364
-/// (English) without this, 0.467 and 0.371 at a quarter, 0.460 and 0.376 at a half; Mandarin's /y/ is
-/// rounded and spread at once.
-const SPREAD_UNROUNDS: f32 = 0.25;
+/// How much a spread vowel (high F2: i, e) takes from the model's rounding. Half: on the real
+/// performances rounding r was 0.466 (Mandarin) and 0.304 (English) without this, 0.462 and 0.313 at a
+/// quarter, 0.456 and 0.320 at a half (Mandarin's /y/ is rounded and spread at once), but below a half
+/// a sustained /i/ purses the lips 0.7 times as much as an /u/.
+const SPREAD_UNROUNDS: f32 = 0.5;
 
 impl Articulation {
     /// The articulation of a frame from the model's shape, the frame's cues, and `around`: how surely
