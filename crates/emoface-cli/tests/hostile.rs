@@ -14,7 +14,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{emoface, fixture, saved, speech, stderr};
+use common::{emoface, fixture, saved, speech, stderr, temp_files};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("UTF-8 temporary path")
@@ -209,12 +209,7 @@ fn a_command_cleans_the_temporary_files_of_killed_runs() {
     // that the next run does not remove. The kill must land while the file is there: a run that
     // finished first is tried again on a longer clip, and a run never seen writing fails the test.
     let killed_out = dir.path().join("killed.html");
-    let temp_exists = || {
-        std::fs::read_dir(dir.path())
-            .unwrap()
-            .flatten()
-            .any(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
-    };
+    let temp_exists = || !temp_files(dir.path()).is_empty();
     let killed_while_writing = [60, 240, 600].into_iter().any(|seconds| {
         let long = dir.path().join("long.wav");
         write_wav(
@@ -228,14 +223,15 @@ fn a_command_cleans_the_temporary_files_of_killed_runs() {
             .spawn()
             .unwrap();
         let start = Instant::now();
-        let mut seen = false;
-        while start.elapsed() < Duration::from_secs(120) && !seen {
-            seen = temp_exists();
-            if !seen && child.try_wait().unwrap().is_some() {
-                break;
+        let seen = loop {
+            if temp_exists() {
+                break true;
+            }
+            if child.try_wait().unwrap().is_some() || start.elapsed() > Duration::from_secs(120) {
+                break false;
             }
             std::thread::sleep(Duration::from_millis(1));
-        }
+        };
         let _ = child.kill();
         child.wait().unwrap();
         seen && temp_exists()
@@ -246,12 +242,7 @@ fn a_command_cleans_the_temporary_files_of_killed_runs() {
     );
     let r = emoface(&["animate", s(&speech("speech_16k.wav")), "-o", s(&out)]);
     assert!(r.status.success());
-    let left: Vec<_> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".tmp"))
-        .collect();
+    let left = temp_files(dir.path());
     assert!(left.is_empty(), "{left:?}");
 }
 

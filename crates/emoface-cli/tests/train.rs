@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{emoface, saved, stderr};
+use common::{emoface, saved, stderr, temp_files};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("UTF-8 temporary path")
@@ -221,11 +221,7 @@ fn a_killed_run_resumes_to_the_same_bytes() {
     };
     assert_eq!(epochs(&parts), epochs(&whole));
     // No temporary files are left behind.
-    let leftovers: Vec<_> = std::fs::read_dir(&parts)
-        .unwrap()
-        .flatten()
-        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
-        .collect();
+    let leftovers = temp_files(&parts);
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
 

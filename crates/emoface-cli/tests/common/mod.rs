@@ -39,6 +39,16 @@ pub struct Saved {
     pub steps: u64,
 }
 
+/// The names of the temporary files (`*.tmp`) in `dir`: what a killed or failed write leaves.
+pub fn temp_files(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect()
+}
+
 /// Read a training state file's header (a safetensors file whose metadata holds the run's state).
 pub fn saved(state: &Path) -> Saved {
     let Ok(bytes) = std::fs::read(state) else {
