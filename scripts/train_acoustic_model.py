@@ -2,7 +2,7 @@
 """Fit the weights-free engine's articulation model on real performances.
 
     scripts/train_acoustic_model.py DATA_DIR [--inputs-bin EXAMPLE] [--out MODEL.json] [--grid-weight W]
-                                    [--noise-db 30,20] [--noise-weight 0.25]
+                                    [--noise-db 30,20] [--reverb-s 0.3,0.7] [--copy-weight 0.25]
 
 DATA_DIR holds MANIFEST.csv in the layout of ../shared/realdata (audio, curves, set, fps, jaw,
 rounding). The inputs of every 60 fps frame come from the engine itself: the example
@@ -16,15 +16,19 @@ alike); the readout maps back to the first set's scale, 1 = its 99th percentile.
 on standardised inputs, frames of the smaller set weighted up (--grid-weight) so that both kinds of
 performance count.
 
-Noise: each clip is also fitted with white noise added at each --noise-db below its speech level
-(the RMS of its louder half of samples), those copies' frames weighted --noise-weight. Fitted on
-clean speech alone, the readout leaned on the formants so much that noise 20 dB down took its
-rounding r on the Mandarin performances from 0.41 to 0.15 (held out); with the copies it stays near
-0.38, for 0.005 of rounding r on clean speech.
+Degraded copies: each clip is also fitted with white noise added at each --noise-db below its
+speech level (the RMS of its louder half of samples), and in a room of each reverberation time
+--reverb-s (a synthetic diffuse tail, see room_response), each copy's frames weighted --copy-weight.
+Fitted on clean speech alone, the readout leaned on the formants so much that noise 20 dB down took
+its rounding r on the Mandarin performances from 0.41 to 0.15 (held out); with the noisy copies it
+stays near 0.38, for 0.005 of rounding r on clean speech. In a 0.7 s room, jaw r on those
+performances was 0.638 (held out) without the reverberant copies and 0.709 with them, at no cost
+on clean speech (0.831 -> 0.833).
 
 Held-out figures (written into the model file): each facegood clip predicted by a model fitted on
 the other clips (and all of grid), each grid speaker by a model fitted without that speaker (and
-without any noisy copy of them), on clean speech and with the loudest noise; and, across corpora,
+without any copy of them), on clean speech, with the loudest noise and in the longest reverberation;
+and, across corpora,
 grid predicted by a model fitted on facegood alone. They are measured on the raw
 readout smoothed like the engine's output (Savitzky-Golay 15/3), with score.py's correlation and
 lag search; the engine's own figures come from score.py on the built binary.
@@ -34,7 +38,7 @@ import argparse, csv, json, os, subprocess, sys, tempfile
 
 import numpy as np
 from scipy.io import wavfile
-from scipy.signal import savgol_filter
+from scipy.signal import fftconvolve, savgol_filter
 
 # Cues of the frames from 150 ms before to 100 ms after, and whether speech was heard in the 100 ms
 # after and in four spans reaching 500 ms back. Reaching 250 ms ahead instead gave the same held-out
@@ -60,9 +64,23 @@ def read_clips(data):
     return clips
 
 
-def noisy_copies(clips, noise_db, tmp):
-    """Each clip with white noise at each level below its speech level, as 16-bit WAVs in tmp."""
-    paths = []
+def room_response(rate, rt60, rng):
+    """A room's impulse response: the direct sound, then from 5 ms on Gaussian noise decaying 60 dB
+    in rt60 seconds (the statistical model of a diffuse reverberant tail), at a direct-to-reverberant
+    ratio of 0 dB."""
+    n = int(rate * rt60)
+    t = np.arange(n) / rate
+    tail = rng.standard_normal(n) * 10 ** (-3 * t / rt60)
+    tail[: int(0.005 * rate)] = 0.0
+    h = tail / np.sqrt((tail ** 2).sum())
+    h[0] = 1.0
+    return h
+
+
+def degraded_copies(clips, noise_db, reverb_s, tmp):
+    """Each clip with white noise at each level below its speech level, and in a room of each
+    reverberation time, as 16-bit WAVs in tmp: {clip name: {copy: path}}."""
+    copies = {}
     for i, c in enumerate(clips):
         rate, a = wavfile.read(c["audio"])
         scale = -float(np.iinfo(a.dtype).min) if np.issubdtype(a.dtype, np.integer) else 1.0
@@ -71,26 +89,42 @@ def noisy_copies(clips, noise_db, tmp):
             a = a.mean(1)
         loud = np.abs(a) > np.median(np.abs(a))
         level = np.sqrt(np.mean(a[loud] ** 2))
+        out = {}
         for db in noise_db:
             rng = np.random.default_rng([i, int(db)])
-            noisy = np.clip(a + rng.standard_normal(len(a)) * level * 10 ** (-db / 20), -1, 1)
-            path = os.path.join(tmp, f"{c['name']}_noise{db:g}.wav")
-            wavfile.write(path, rate, np.round(noisy * 32767).astype(np.int16))
-            paths.append(path)
-    return paths
+            out[noise_name(db)] = a + rng.standard_normal(len(a)) * level * 10 ** (-db / 20)
+        for rt60 in reverb_s:
+            rng = np.random.default_rng([i, int(rt60 * 1000), 1])
+            wet = fftconvolve(a, room_response(rate, rt60, rng))[: len(a)]
+            out[reverb_name(rt60)] = wet * level / np.sqrt(np.mean(wet[loud] ** 2))
+        copies[c["name"]] = {}
+        for j, (name, x) in enumerate(out.items()):
+            path = os.path.join(tmp, f"{c['name']}_copy{j}.wav")
+            wavfile.write(path, rate, np.round(np.clip(x, -1, 1) * 32767).astype(np.int16))
+            copies[c["name"]][name] = path
+    return copies
 
 
-def load_inputs(clips, example, noise_db):
+def noise_name(db):
+    return f"noise {db:g} dB"
+
+
+def reverb_name(rt60):
+    return f"reverb {rt60:g} s"
+
+
+def load_inputs(clips, example, noise_db, reverb_s):
     tmp = tempfile.mkdtemp()
     layout = os.path.join(tmp, "layout.json")
     json.dump(LAYOUT, open(layout, "w"))
-    audio = [c["audio"] for c in clips] + noisy_copies(clips, noise_db, tmp)
+    copies = degraded_copies(clips, noise_db, reverb_s, tmp)
+    audio = [c["audio"] for c in clips] + [p for c in clips for p in copies[c["name"]].values()]
     subprocess.run([example, layout, tmp] + audio, check=True)
     silence = np.load(os.path.join(tmp, "_silence.npy")).astype(np.float64)
     read = lambda stem: np.load(os.path.join(tmp, stem + ".npy")).astype(np.float64)
     for c in clips:
         c["x"] = read(c["name"])
-        c["x_noisy"] = {db: read(f"{c['name']}_noise{db:g}") for db in noise_db}
+        c["x_copies"] = {k: read(os.path.splitext(os.path.basename(p))[0]) for k, p in copies[c["name"]].items()}
         grid = np.arange(len(c["x"])) / 60.0
         c["y_jaw"] = np.interp(grid, c["times"], c["jaw"])
         c["y_round"] = np.interp(grid, c["times"], c["round"])
@@ -110,9 +144,9 @@ def standardise_targets(clips):
     return scale
 
 
-def fit(train, grid_weight, noise_weight):
-    """Ridge readouts on the clips in train and their noisy copies."""
-    copies = [(c, c["x"], 1.0) for c in train] + [(c, x, noise_weight) for c in train for x in c["x_noisy"].values()]
+def fit(train, grid_weight, copy_weight):
+    """Ridge readouts on the clips in train and their degraded copies."""
+    copies = [(c, c["x"], 1.0) for c in train] + [(c, x, copy_weight) for c in train for x in c["x_copies"].values()]
     X = np.concatenate([x for _, x, _ in copies])
     w = np.concatenate([np.full(len(x), cw * (grid_weight if c["set"] == "grid" else 1.0)) for c, x, cw in copies])
     m, s = X.mean(0), X.std(0) + 1e-6
@@ -155,17 +189,17 @@ def set_means(scores):
     return out
 
 
-def held_out(clips, grid_weight, noise_weight, noise_db):
+def held_out(clips, grid_weight, copy_weight, shown):
     """Each clip scored by a model that never saw it, nor its speaker when the set has several: on
-    the clean clip, and with noise at noise_db (None: no noisy figures)."""
-    clean, noisy = [], []
+    the clean clip, and on each of its copies named in shown ({copy: [scores]})."""
+    clean, degraded = [], {k: [] for k in shown}
     for c in clips:
         same_speaker = lambda x: x["set"] == c["set"] and (x is c or (c["set"] == "grid" and x["speaker"] == c["speaker"]))
-        model = fit([x for x in clips if not same_speaker(x)], grid_weight, noise_weight)
+        model = fit([x for x in clips if not same_speaker(x)], grid_weight, copy_weight)
         clean.append(score(c, model))
-        if noise_db is not None:
-            noisy.append(score(c, model, c["x_noisy"][noise_db]))
-    return clean, noisy
+        for k in shown:
+            degraded[k].append(score(c, model, c["x_copies"][k]))
+    return clean, degraded
 
 
 def main():
@@ -176,29 +210,32 @@ def main():
     p.add_argument("--grid-weight", type=float, default=10.0)
     p.add_argument("--noise-db", type=lambda v: [float(x) for x in v.split(",") if x], default=[30.0, 20.0],
                    help="levels below the speech of the noisy copies, dB, comma-separated ('' for none)")
-    p.add_argument("--noise-weight", type=float, default=0.25)
+    p.add_argument("--reverb-s", type=lambda v: [float(x) for x in v.split(",") if x], default=[0.3, 0.7],
+                   help="reverberation times (RT60, s) of the reverberant copies, comma-separated ('' for none)")
+    p.add_argument("--copy-weight", type=float, default=0.25, help="weight of each copy's frames")
     p.add_argument("--layout", type=json.loads, help="input layout as JSON (default: the one above)")
     o = p.parse_args()
     if o.layout:
         LAYOUT.clear()
         LAYOUT.update(o.layout)
     clips = read_clips(o.data)
-    silence = load_inputs(clips, o.inputs_bin, o.noise_db)
+    silence = load_inputs(clips, o.inputs_bin, o.noise_db, o.reverb_s)
     scale = standardise_targets(clips)
     first = clips[0]["set"]
 
-    loudest = min(o.noise_db) if o.noise_db else None
-    loo, loo_noisy = held_out(clips, o.grid_weight, o.noise_weight, loudest)
-    fg_model = fit([x for x in clips if x["set"] == first], o.grid_weight, o.noise_weight)
+    # The held-out figures in the loudest noise and the longest reverberation.
+    shown = ([noise_name(min(o.noise_db))] if o.noise_db else []) + ([reverb_name(max(o.reverb_s))] if o.reverb_s else [])
+    loo, loo_degraded = held_out(clips, o.grid_weight, o.copy_weight, shown)
+    fg_model = fit([x for x in clips if x["set"] == first], o.grid_weight, o.copy_weight)
     fg_only = [score(c, fg_model) for c in clips if c["set"] != first]
     for x in loo:
         print(f"held out  {x['set']:9s} {x['clip']:12s} jaw r {x['jaw_r']:.3f}  rounding r {x['rounding_r']:.3f}  lag {x['lag_ms']:+d} ms")
     print("held out, per set:", set_means(loo))
-    if loo_noisy:
-        print(f"held out, noise {loudest:g} dB down, per set:", set_means(loo_noisy))
+    for k, scores in loo_degraded.items():
+        print(f"held out, {k}, per set:", set_means(scores))
     print(f"fitted on {first} alone, per set:", set_means(fg_only))
 
-    model = fit(clips, o.grid_weight, o.noise_weight)
+    model = fit(clips, o.grid_weight, o.copy_weight)
     readouts = {}
     gains = {}
     for k, name in (("jaw", "open"), ("round", "round")):
@@ -223,11 +260,12 @@ def main():
         "frames": int(sum(len(c["x"]) for c in clips)),
         "grid_weight": o.grid_weight,
         "noise_db": o.noise_db,
-        "noise_weight": o.noise_weight,
+        "reverb_s": o.reverb_s,
+        "copy_weight": o.copy_weight,
         "ridge_lambda": LAMBDA,
         "readout_gains": {k: round(float(v), 3) for k, v in gains.items()},
         "held_out": {"per_set": set_means(loo), "fitted_on_" + first + "_alone": set_means(fg_only),
-                     **({f"noise_{loudest:g}_db_down": set_means(loo_noisy)} if loo_noisy else {})},
+                     **{k.replace(" ", "_"): set_means(v) for k, v in loo_degraded.items()}},
         "layout": LAYOUT,
         "readouts": readouts,
     }

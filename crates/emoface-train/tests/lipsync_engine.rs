@@ -33,8 +33,8 @@ fn the_jaw_follows_real_performances_in_time_and_beats_loudness() {
     let reports = lipsync::evaluate(&data, &[&AcousticEngine::default()], &mut |_, _| {}).unwrap();
     for set in ["facegood", "grid"] {
         let figures = reports[0].set(set).unwrap();
-        // Measured when the readout was fitted: facegood jaw r 0.838, rounding 0.536, lag +10 ms,
-        // envelope 0.765; grid 0.841, 0.556, -10 ms, envelope 0.601.
+        // Measured when the readout was fitted: facegood jaw r 0.837, rounding 0.534, lag +20 ms,
+        // envelope 0.765; grid 0.818, 0.580, -10 ms, envelope 0.601.
         assert!(figures.jaw_r > 0.8, "{set}: jaw r {}", figures.jaw_r);
         assert!(
             figures.lag_ms.abs() <= 20.0,
@@ -66,6 +66,27 @@ fn facegood() -> (PerformanceClip, Speech) {
     (clip, speech)
 }
 
+/// Jaw r of `degraded` at most `drop` below that of `clean`, and its lag within `lag_ms`.
+fn assert_jaw_holds(clean: &LipSync, degraded: &LipSync, drop: f64, lag_ms: i32, how: &str) {
+    assert!(
+        degraded.jaw_r > clean.jaw_r - drop && degraded.lag_ms.abs() <= lag_ms,
+        "jaw r {} clean, {} {how} (lag {} ms)",
+        clean.jaw_r,
+        degraded.jaw_r,
+        degraded.lag_ms
+    );
+}
+
+/// xorshift64: the same noise on every machine and with every version of the dependencies.
+fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 #[test]
 fn a_quiet_recording_animates_as_a_loud_one() {
     let (clip, speech) = facegood();
@@ -91,33 +112,64 @@ fn room_noise_under_the_speech_keeps_the_jaw_and_lips_on_it() {
     // White noise 20 dB below the speech's RMS level: a quiet room, a cheap microphone.
     let samples = speech.samples();
     let rms = (samples.iter().map(|v| v * v).sum::<f32>() / samples.len() as f32).sqrt();
-    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = xorshift(0x2545_f491_4f6c_dd1d);
     let noisy: Vec<f32> = samples
         .iter()
         .map(|v| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let uniform = (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5;
+            let uniform = (next() >> 40) as f32 / (1u64 << 24) as f32 - 0.5;
             // A uniform variable has variance 1/12: scale it to 0.1 of the speech's RMS.
             v + uniform * 12f32.sqrt() * 0.1 * rms
         })
         .collect();
     let noisy = score(&clip, &Speech::from_samples_16k(noisy).unwrap());
-    assert!(
-        noisy.jaw_r > clean.jaw_r - 0.1 && noisy.lag_ms.abs() <= 20,
-        "jaw r {} clean, {} with noise 20 dB down (lag {} ms)",
-        clean.jaw_r,
-        noisy.jaw_r,
-        noisy.lag_ms
-    );
+    assert_jaw_holds(&clean, &noisy, 0.1, 20, "with noise 20 dB down");
     // The formants the readout reads blur in noise. Measured when the readout was fitted (on noisy
-    // copies too): rounding r 0.536 clean, 0.419 here; the engine before it read formants 0.532 and
-    // 0.476; a readout with formants fitted on clean speech alone 0.532 and 0.212.
+    // and reverberant copies too): rounding r 0.534 clean, 0.432 here; the engine before it read
+    // formants 0.532 and 0.476; a readout with formants fitted on clean speech alone 0.532 and 0.212.
     assert!(
         noisy.rounding_r > clean.rounding_r - 0.15,
         "rounding r {} clean, {} with noise 20 dB down",
         clean.rounding_r,
         noisy.rounding_r
     );
+}
+
+#[test]
+fn a_reverberant_room_keeps_the_jaw_on_the_speech() {
+    let (clip, speech) = facegood();
+    let clean = score(&clip, &speech);
+    // A room whose sound decays 60 dB in 0.7 s (a bare office): the direct sound, then from 5 ms on a
+    // tail of velvet noise (a random-sign impulse every 0.5 ms on average, each at its own place in
+    // its slot), as loud in all as the direct sound. Reverberation fills the pauses and smears the
+    // formants into the next sound.
+    let (rate, rt60) = (16_000.0f32, 0.7f32);
+    let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
+    let slot = 8;
+    let mut taps: Vec<(usize, f32)> = (80..(rt60 * rate) as usize)
+        .step_by(slot)
+        .map(|start| {
+            let r = next();
+            let sign = if r & 1 == 0 { 1.0 } else { -1.0 };
+            let at = start + (r >> 32) as usize % slot;
+            (at, sign * 10f32.powf(-3.0 * at as f32 / (rt60 * rate)))
+        })
+        .collect();
+    let tail = taps.iter().map(|(_, g)| g * g).sum::<f32>().sqrt();
+    for tap in &mut taps {
+        tap.1 /= tail;
+    }
+    let samples = speech.samples();
+    let mut wet = samples.to_vec();
+    for &(at, gain) in &taps {
+        for (w, v) in wet[at..].iter_mut().zip(samples) {
+            *w += gain * v;
+        }
+    }
+    let peak = wet.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let wet: Vec<f32> = wet.iter().map(|v| v * 0.9 / peak).collect();
+    let reverberant = score(&clip, &Speech::from_samples_16k(wet).unwrap());
+    // Measured when the readout was fitted (on reverberant copies too, of another room model): jaw r
+    // 0.837 clean, 0.736 here, lag -30 ms (the tail holds the mouth open); the readout fitted on clean
+    // and noisy copies alone gave 0.655 and -50 ms.
+    assert_jaw_holds(&clean, &reverberant, 0.12, 40, "in a 0.7 s room");
 }

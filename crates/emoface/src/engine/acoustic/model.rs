@@ -20,10 +20,10 @@ use super::features::SPECTRAL_BANDS;
 /// relative to the speaker's level, then voicing and F1 and F2 relative to the speaker's. Fitted on
 /// clean speech, the formants raised every held-out figure of `scripts/train_acoustic_model.py`
 /// (rounding r 0.394 -> 0.411 on the Mandarin performances, 0.216 -> 0.291 on the English ones; jaw r
-/// 0.832 -> 0.835 and 0.722 -> 0.747) but made the readout fragile in noise; fitted on noisy copies
-/// too, as shipped, it gives 0.406 and 0.260, jaw r 0.831 and 0.736. F3 as well lowered rounding r
-/// again (by 0.01 and 0.04). Frication, nasality and spreading as inputs made the held-out figures no
-/// better and the cross-corpus ones worse.
+/// 0.832 -> 0.835 and 0.722 -> 0.747) but made the readout fragile in noise; fitted on noisy and
+/// reverberant copies too, as shipped, it gives 0.407 and 0.276, jaw r 0.833 and 0.736. F3 as well
+/// lowered rounding r again (by 0.01 and 0.04). Frication, nasality and spreading as inputs made the
+/// held-out figures no better and the cross-corpus ones worse.
 pub const CUES_PER_FRAME: usize = 1 + SPECTRAL_BANDS + 3;
 
 /// Which frames around frame `t` the readout sees.
