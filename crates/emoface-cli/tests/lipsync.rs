@@ -91,7 +91,7 @@ fn eval_reports_lip_sync_per_clip_and_set_with_the_envelope() {
             ("jaw_r", figures.jaw_r),
             ("rounding_r", figures.rounding_r),
             ("jaw_r_at_lag", figures.jaw_r_at_lag),
-            ("envelope_r", clip.envelope_r().unwrap()),
+            ("envelope_r", clip.envelope_r().unwrap().unwrap()),
         ] {
             let got = reported[name].as_f64().expect(name);
             assert!(
@@ -204,4 +204,54 @@ fn eval_refuses_bad_performance_data() {
         "{}",
         stderr(&out)
     );
+}
+
+#[test]
+fn eval_measures_telephone_audio_without_the_envelope() {
+    let dir = tempfile::tempdir().unwrap();
+    let take = write_take(dir.path());
+    // The take's audio at 8 kHz (every n-th sample: aliased, which the table does not mind).
+    let wav = dir.path().join("MySlate_3_iPhone.wav");
+    let mut reader = hound::WavReader::open(&wav).unwrap();
+    let rate = reader.spec().sample_rate;
+    let samples: Vec<i16> = reader.samples::<i16>().map(Result::unwrap).collect();
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: 8_000,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut writer = hound::WavWriter::create(&wav, spec).unwrap();
+    let n = (samples.len() as u64 * 8_000 / u64::from(rate)) as usize;
+    for i in 0..n {
+        writer
+            .write_sample(samples[i * rate as usize / 8_000])
+            .unwrap();
+    }
+    writer.finalize().unwrap();
+
+    let out = emoface(&["eval", "--data", path_str(&take)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("take ") && l.contains("MySlate_3_iPhone"))
+        .unwrap_or_else(|| panic!("no clip row in\n{text}"));
+    let fields: Vec<&str> = row.split_whitespace().collect();
+    // set, clip, frames, envelope | jaw r, vs env, ...
+    assert_eq!(fields[3], "-", "{row}");
+    assert_eq!(fields[6], "-", "{row}");
+    assert!(fields[5].parse::<f64>().is_ok(), "{row}");
+    assert!(
+        text.contains("no envelope where the audio is at 8000 Hz"),
+        "{text}"
+    );
+
+    let out = emoface(&["eval", "--data", path_str(&take), "--json", "-"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let model = &json["models"][0];
+    assert!(model["clips"][0]["envelope_r"].is_null(), "{model}");
+    assert!(model["sets"][0]["envelope_r"].is_null(), "{model}");
+    assert!(model["clips"][0]["jaw_r"].is_f64(), "{model}");
 }

@@ -483,14 +483,18 @@ impl PerformanceClip {
     }
 
     /// The envelope baseline: jaw r of the speech's 300-4000 Hz level in dB at the curve times,
-    /// from the audio file decoded at its own rate.
-    pub fn envelope_r(&self) -> Result<f64> {
+    /// from the audio file decoded at its own rate; `None` where that rate is 8 kHz or less, which
+    /// cannot hold the band (telephone audio still gets the engines' figures).
+    pub fn envelope_r(&self) -> Result<Option<f64>> {
         let (samples, rate) = emoface::audio::load_mono(&self.audio)?;
-        let level = envelope(&samples, rate, &self.times).map_err(|source| Error::Envelope {
-            audio: self.audio.clone(),
-            source,
-        })?;
-        Ok(pearson(&level, &self.jaw))
+        match envelope(&samples, rate, &self.times) {
+            Ok(level) => Ok(Some(pearson(&level, &self.jaw))),
+            Err(EnvelopeError::SampleRate { .. }) => Ok(None),
+            Err(source) => Err(Error::Envelope {
+                audio: self.audio.clone(),
+                source,
+            }),
+        }
     }
 }
 
@@ -525,12 +529,13 @@ pub struct ClipFigures {
     pub rounding_r: f64,
     pub lag_ms: i32,
     pub jaw_r_at_lag: f64,
-    pub envelope_r: f64,
+    /// `None` (null) where the audio's rate cannot hold the envelope's band.
+    pub envelope_r: Option<f64>,
 }
 
 impl ClipFigures {
     /// A clip's figures from its prediction's and its envelope r.
-    pub fn new(clip: &PerformanceClip, lip_sync: LipSync, envelope_r: f64) -> Self {
+    pub fn new(clip: &PerformanceClip, lip_sync: LipSync, envelope_r: Option<f64>) -> Self {
         Self {
             clip: clip.name.clone(),
             set: clip.set.clone(),
@@ -555,7 +560,8 @@ pub struct SetFigures {
     /// Frame-weighted mean of the clips' best lags, in ms.
     pub lag_ms: f64,
     pub jaw_r_at_lag: f64,
-    pub envelope_r: f64,
+    /// `None` unless every clip of the set has one: a mean over some of them would not compare.
+    pub envelope_r: Option<f64>,
 }
 
 /// Per-set figures of `clips`, the sets in the order of their first clip.
@@ -585,7 +591,12 @@ pub fn set_figures(clips: &[ClipFigures]) -> Vec<SetFigures> {
                 rounding_r: mean(|c| c.rounding_r),
                 lag_ms: mean(|c| f64::from(c.lag_ms)),
                 jaw_r_at_lag: mean(|c| c.jaw_r_at_lag),
-                envelope_r: mean(|c| c.envelope_r),
+                // None as soon as one clip has none.
+                envelope_r: of_set
+                    .iter()
+                    .map(|c| c.envelope_r.map(|r| r * c.frames as f64))
+                    .sum::<Option<f64>>()
+                    .map(|sum| sum / frames as f64),
             }
         })
         .collect()

@@ -6,6 +6,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use emoface::engine::AcousticEngine;
 use emoface::exports::arkit::mapping::{NAMES, ROTATION_NAMES};
 use emoface::exports::arkit::{LiveLinkFaceTake, TAKE_ORDER};
 use emoface::formats;
@@ -91,7 +92,11 @@ fn the_figures_of_fixed_predictions_are_score_pys() {
             ("jaw r", got.jaw_r, want.jaw_r),
             ("rounding r", got.rounding_r, want.rounding_r),
             ("r at lag", got.jaw_r_at_lag, want.jaw_r_at_lag),
-            ("envelope r", got.envelope_r, want.envelope_r),
+            (
+                "envelope r",
+                got.envelope_r.unwrap(),
+                want.envelope_r.unwrap(),
+            ),
         ] {
             assert!(
                 close(g, w, 1e-6),
@@ -114,7 +119,7 @@ fn the_figures_of_fixed_predictions_are_score_pys() {
             ("rounding r", set.rounding_r, want.rounding_r),
             ("lag", set.lag_ms, want.lag_ms),
             ("r at lag", set.jaw_r_at_lag, want.jaw_r_at_lag),
-            ("envelope r", set.envelope_r, want.envelope_r),
+            ("envelope r", set.envelope_r.unwrap(), want.envelope_r),
         ] {
             assert!(close(g, w, 1e-6), "{}: {name} {g} vs score.py {w}", set.set);
         }
@@ -326,7 +331,7 @@ fn a_take_scores_as_its_curves_in_a_manifest() {
     let (fa, fb) = (figures(a), figures(b));
     assert_eq!(fa, fb);
     assert!(
-        fa.jaw_r != 0.0 && fa.rounding_r != 0.0 && fa.envelope_r != 0.0,
+        fa.jaw_r != 0.0 && fa.rounding_r != 0.0 && fa.envelope_r.is_some_and(|r| r != 0.0),
         "{fa:?}"
     );
 
@@ -481,7 +486,7 @@ fn bad_performance_data_gives_clear_errors() {
     .unwrap();
     let message = Performance::open_take(&take, None).unwrap_err().to_string();
     assert!(message.contains("line 2, column 3"), "{message}");
-    // Audio the envelope cannot be made of.
+    // Audio at 8 kHz, whose band cannot hold the envelope's 300-4000 Hz.
     let dir = tempfile::tempdir().unwrap();
     let wav = dir.path().join("a.wav");
     let spec = hound::WavSpec {
@@ -505,9 +510,13 @@ fn bad_performance_data_gives_clear_errors() {
     )
     .unwrap();
     let data = Performance::open_manifest(&dir.path().join("MANIFEST.csv")).unwrap();
-    let message = data.clips[0].envelope_r().unwrap_err().to_string();
+    // Telephone audio is measured all the same, without the baseline, in the clip and its set.
+    assert_eq!(data.clips[0].envelope_r().unwrap(), None);
+    let reports = lipsync::evaluate(&data, &[&AcousticEngine::default()], &mut |_, _| {}).unwrap();
+    let (clip, set) = (&reports[0].clips[0], &reports[0].sets[0]);
+    assert_eq!((clip.envelope_r, set.envelope_r), (None, None));
     assert!(
-        message.contains("a.wav") && message.contains("above 8000 Hz"),
-        "{message}"
+        clip.jaw_r.is_finite() && set.jaw_r == clip.jaw_r,
+        "{clip:?}"
     );
 }

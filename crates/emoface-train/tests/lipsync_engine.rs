@@ -41,11 +41,11 @@ fn the_jaw_follows_real_performances_in_time_and_beats_loudness() {
             "{set}: the mouth leads or lags by {} ms",
             figures.lag_ms
         );
+        let envelope_r = figures.envelope_r.unwrap();
         assert!(
-            figures.jaw_r > figures.envelope_r + 0.05,
-            "{set}: jaw r {} against the loudness envelope's {}",
+            figures.jaw_r > envelope_r + 0.05,
+            "{set}: jaw r {} against the loudness envelope's {envelope_r}",
             figures.jaw_r,
-            figures.envelope_r
         );
         assert!(
             figures.rounding_r > 0.45,

@@ -285,7 +285,8 @@ const LIP_SYNC_METRIC: &str = "each model's output for the clip's audio as `emof
     funnel controls with the mean of the clip's rounding columns; lag_ms the shift of the prediction \
     (-200..200 ms in 10 ms steps, positive: the prediction is early) that maximises jaw r, and \
     jaw_r_at_lag that r; envelope_r a baseline without any engine, the jaw r of the speech's \
-    300-4000 Hz RMS level in dB. An r is 0 where either signal is constant. Sets: means over their \
+    300-4000 Hz RMS level in dB (null where the audio is at 8 kHz or less, and then in its set). \
+    An r is 0 where either signal is constant. Sets: means over their \
     clips weighted by curve frames. As the dev set's score.py";
 
 /// Lip sync against performance data's real curves.
@@ -327,7 +328,8 @@ struct LipSyncRow<'a> {
     set: &'a str,
     clip: String,
     frames: usize,
-    envelope_r: f64,
+    /// `None` where the audio's rate cannot hold the envelope's band.
+    envelope_r: Option<f64>,
     /// Per model: jaw r, rounding r, lag in ms, r at lag.
     models: Vec<(f64, f64, f64, f64)>,
 }
@@ -432,15 +434,24 @@ fn write_lip_sync_table(
             row.set,
             &row.clip,
             &row.frames.to_string(),
-            &format!("{:.3}", row.envelope_r),
+            &row.envelope_r
+                .map_or("-".to_string(), |r| format!("{r:.3}")),
         );
         for &(jaw_r, rounding_r, lag_ms, at_lag) in &row.models {
+            let vs_env = row
+                .envelope_r
+                .map_or("-".to_string(), |r| format!("{:+.3}", jaw_r - r));
             line += &format!(
-                " | {jaw_r:>6.3}  {:>+6.3}  {rounding_r:>8.3}  {lag_ms:>+6.0}  {at_lag:>8.3}",
-                jaw_r - row.envelope_r
+                " | {jaw_r:>6.3}  {vs_env:>6}  {rounding_r:>8.3}  {lag_ms:>+6.0}  {at_lag:>8.3}"
             );
         }
         writeln!(out, "{line}")?;
+    }
+    if rows.iter().any(|r| r.envelope_r.is_none()) {
+        writeln!(
+            out,
+            "\n-: no envelope where the audio is at 8000 Hz or less (its band reaches 4000 Hz)"
+        )?;
     }
     Ok(())
 }
