@@ -1,0 +1,115 @@
+#!/usr/bin/env python3
+"""Copies of performance data with the audio degraded, for measuring an engine's robustness.
+
+    scripts/degrade_performances.py DATA_DIR OUT_DIR [--kinds noise20,reverb0.7,...]
+
+DATA_DIR holds MANIFEST.csv in the layout of ../shared/realdata. For each kind, OUT_DIR/<kind>/ gets a
+MANIFEST.csv, every clip's audio degraded (16-bit WAV, same names) and its curves (copied, or with
+their times scaled where the kind changes the tempo), so that
+
+    emoface eval --data OUT_DIR/<kind>
+
+measures the engines on it; the figures compare with those of the clean data, the envelope too (it
+is computed on the degraded audio). Kinds:
+
+  noise<dB>     white noise that many dB below the speech level (the RMS of the louder half of the
+                samples), as scripts/train_acoustic_model.py adds it
+  reverb<s>     a room of that reverberation time (RT60): the direct sound, then from 5 ms on Gaussian
+                noise decaying 60 dB in that time, as loud in all as the direct sound; another draw
+                of the same model as the training script's rooms
+  rate<Hz>      resampled to that rate (8000: the envelope is not defined there; `eval` shows -)
+  phone         a 300-3400 Hz band (4th-order Butterworth) at 8 kHz: a telephone line
+  tract<f>      every frequency and the tempo times f (resampled, played at the old rate; the
+                curves' times divided by f alike): a shorter (f > 1) or longer vocal tract, a higher
+                or lower voice, faster or slower speech
+
+Needs numpy, scipy and soundfile.
+"""
+import argparse, csv, os, shutil, sys
+from fractions import Fraction
+
+import numpy as np
+import soundfile as sf
+from scipy.signal import butter, fftconvolve, resample_poly, sosfilt
+
+DEFAULT_KINDS = "noise30,noise20,reverb0.3,reverb0.7,rate16000,rate8000,phone,tract0.85,tract1.15"
+
+
+def speech_level(a):
+    loud = np.abs(a) > np.median(np.abs(a))
+    return np.sqrt(np.mean(a[loud] ** 2))
+
+
+def room(rate, rt60, rng):
+    n = int(rate * rt60)
+    t = np.arange(n) / rate
+    tail = rng.standard_normal(n) * 10 ** (-3 * t / rt60)
+    tail[: int(0.005 * rate)] = 0.0
+    h = tail / np.sqrt((tail ** 2).sum())
+    h[0] = 1.0
+    return h
+
+
+def degrade(kind, a, rate, seed):
+    """(audio, rate, time scale of the curves) of one clip."""
+    rng = np.random.default_rng(seed)
+    if kind.startswith("noise"):
+        db = float(kind[5:])
+        return a + rng.standard_normal(len(a)) * speech_level(a) * 10 ** (-db / 20), rate, 1.0
+    if kind.startswith("reverb"):
+        wet = fftconvolve(a, room(rate, float(kind[6:]), rng))[: len(a)]
+        return wet * speech_level(a) / speech_level(wet), rate, 1.0
+    if kind.startswith("rate"):
+        to = int(kind[4:])
+        g = np.gcd(to, rate)
+        return resample_poly(a, to // g, rate // g), to, 1.0
+    if kind == "phone":
+        band = sosfilt(butter(4, [300, 3400], btype="band", fs=rate, output="sos"), a)
+        g = np.gcd(8000, rate)
+        return resample_poly(band, 8000 // g, rate // g), 8000, 1.0
+    if kind.startswith("tract"):
+        f = Fraction(kind[5:]).limit_denominator(100)
+        # f.denominator / f.numerator times as many samples, played at the old rate.
+        return resample_poly(a, f.denominator, f.numerator), rate, float(1 / f)
+    raise ValueError(f"unknown kind {kind!r}")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("data")
+    p.add_argument("out")
+    p.add_argument("--kinds", default=DEFAULT_KINDS, help=f"comma-separated (default {DEFAULT_KINDS})")
+    o = p.parse_args()
+    rows = list(csv.DictReader(open(os.path.join(o.data, "MANIFEST.csv"))))
+    for kind in o.kinds.split(","):
+        out = os.path.join(o.out, kind)
+        for i, r in enumerate(rows):
+            a, rate = sf.read(os.path.join(o.data, r["audio"]), always_2d=True)
+            b, to, scale = degrade(kind, a.mean(1), rate, i)
+            peak = np.abs(b).max()
+            audio = os.path.join(out, r["audio"])
+            os.makedirs(os.path.dirname(audio), exist_ok=True)
+            sf.write(audio, b * min(1.0, 0.99 / peak) if peak > 0 else b, to, subtype="PCM_16")
+            curves = os.path.join(out, r["curves"])
+            os.makedirs(os.path.dirname(curves), exist_ok=True)
+            if scale == 1.0:
+                shutil.copyfile(os.path.join(o.data, r["curves"]), curves)
+                continue
+            with open(os.path.join(o.data, r["curves"]), newline="") as src, open(curves, "w", newline="") as dst:
+                reader = csv.DictReader(src)
+                writer = csv.DictWriter(dst, fieldnames=reader.fieldnames)
+                writer.writeheader()
+                for x in reader:
+                    writer.writerow({**x, "time": repr(float(x["time"]) * scale)})
+        with open(os.path.join(out, "MANIFEST.csv"), "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=rows[0].keys())
+            w.writeheader()
+            for r in rows:
+                if "seconds" in r and kind.startswith("tract"):
+                    r = {**r, "seconds": f"{float(r['seconds']) / float(kind[5:]):.3f}"}
+                w.writerow(r)
+        print("wrote", out)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
