@@ -13,10 +13,10 @@ measures the engines on it; the figures compare with those of the clean data, th
 is computed on the degraded audio). Kinds:
 
   noise<dB>     white noise that many dB below the speech level (the RMS of the louder half of the
-                samples), as scripts/train_acoustic_model.py adds it
+                samples), as scripts/train_acoustic_model.py adds it (other draws)
   reverb<s>     a room of that reverberation time (RT60): the direct sound, then from 5 ms on Gaussian
-                noise decaying 60 dB in that time, as loud in all as the direct sound; another draw
-                of the same model as the training script's rooms
+                noise decaying 60 dB in that time, as loud in all as the direct sound; the training
+                script's room model (other draws)
   rate<Hz>      resampled to that rate (8000: the envelope is not defined there; `eval` shows -)
   phone         a 300-3400 Hz band (4th-order Butterworth) at 8 kHz: a telephone line
   tract<f>      every frequency and the tempo times f (resampled, played at the old rate; the
@@ -30,35 +30,20 @@ from fractions import Fraction
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import butter, fftconvolve, resample_poly, sosfilt
+from scipy.signal import butter, resample_poly, sosfilt
+
+from train_acoustic_model import reverberant, white_noise
 
 DEFAULT_KINDS = "noise30,noise20,reverb0.3,reverb0.7,rate16000,rate8000,phone,tract0.85,tract1.15"
-
-
-def speech_level(a):
-    loud = np.abs(a) > np.median(np.abs(a))
-    return np.sqrt(np.mean(a[loud] ** 2))
-
-
-def room(rate, rt60, rng):
-    n = int(rate * rt60)
-    t = np.arange(n) / rate
-    tail = rng.standard_normal(n) * 10 ** (-3 * t / rt60)
-    tail[: int(0.005 * rate)] = 0.0
-    h = tail / np.sqrt((tail ** 2).sum())
-    h[0] = 1.0
-    return h
 
 
 def degrade(kind, a, rate, seed):
     """(audio, rate, time scale of the curves) of one clip."""
     rng = np.random.default_rng(seed)
     if kind.startswith("noise"):
-        db = float(kind[5:])
-        return a + rng.standard_normal(len(a)) * speech_level(a) * 10 ** (-db / 20), rate, 1.0
+        return white_noise(a, float(kind[5:]), rng), rate, 1.0
     if kind.startswith("reverb"):
-        wet = fftconvolve(a, room(rate, float(kind[6:]), rng))[: len(a)]
-        return wet * speech_level(a) / speech_level(wet), rate, 1.0
+        return reverberant(a, rate, float(kind[6:]), rng), rate, 1.0
     if kind.startswith("rate"):
         to = int(kind[4:])
         g = np.gcd(to, rate)

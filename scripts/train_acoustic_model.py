@@ -64,6 +64,27 @@ def read_clips(data):
     return clips
 
 
+def speech_level(a):
+    """The RMS of the louder half of the samples."""
+    return np.sqrt(np.mean(a[loud_half(a)] ** 2))
+
+
+def loud_half(a):
+    return np.abs(a) > np.median(np.abs(a))
+
+
+def white_noise(a, db, rng):
+    """`a` with white noise `db` below its speech level."""
+    return a + rng.standard_normal(len(a)) * speech_level(a) * 10 ** (-db / 20)
+
+
+def reverberant(a, rate, rt60, rng):
+    """`a` in a room of reverberation time rt60 (see room_response), at `a`'s speech level (over the
+    same samples)."""
+    wet = fftconvolve(a, room_response(rate, rt60, rng))[: len(a)]
+    return wet * speech_level(a) / np.sqrt(np.mean(wet[loud_half(a)] ** 2))
+
+
 def room_response(rate, rt60, rng):
     """A room's impulse response: the direct sound, then from 5 ms on Gaussian noise decaying 60 dB
     in rt60 seconds (the statistical model of a diffuse reverberant tail), at a direct-to-reverberant
@@ -87,16 +108,11 @@ def degraded_copies(clips, noise_db, reverb_s, tmp):
         a = a.astype(np.float64) / scale
         if a.ndim == 2:
             a = a.mean(1)
-        loud = np.abs(a) > np.median(np.abs(a))
-        level = np.sqrt(np.mean(a[loud] ** 2))
         out = {}
         for db in noise_db:
-            rng = np.random.default_rng([i, int(db)])
-            out[noise_name(db)] = a + rng.standard_normal(len(a)) * level * 10 ** (-db / 20)
+            out[noise_name(db)] = white_noise(a, db, np.random.default_rng([i, int(db)]))
         for rt60 in reverb_s:
-            rng = np.random.default_rng([i, int(rt60 * 1000), 1])
-            wet = fftconvolve(a, room_response(rate, rt60, rng))[: len(a)]
-            out[reverb_name(rt60)] = wet * level / np.sqrt(np.mean(wet[loud] ** 2))
+            out[reverb_name(rt60)] = reverberant(a, rate, rt60, np.random.default_rng([i, int(rt60 * 1000), 1]))
         copies[c["name"]] = {}
         for j, (name, x) in enumerate(out.items()):
             path = os.path.join(tmp, f"{c['name']}_copy{j}.wav")
