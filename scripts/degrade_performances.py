@@ -25,7 +25,7 @@ is computed on the degraded audio). Kinds:
 
 Needs numpy, scipy and soundfile.
 """
-import argparse, csv, os, shutil, sys
+import argparse, csv, os, re, shutil, sys
 from fractions import Fraction
 
 import numpy as np
@@ -65,8 +65,12 @@ def main():
     p.add_argument("out")
     p.add_argument("--kinds", default=DEFAULT_KINDS, help=f"comma-separated (default {DEFAULT_KINDS})")
     o = p.parse_args()
+    kinds = o.kinds.split(",")
+    for kind in kinds:
+        if not re.fullmatch(r"(noise|reverb|rate|tract)\d+(\.\d+)?|phone", kind):
+            p.error(f"unknown kind {kind!r}: noise<dB>, reverb<s>, rate<Hz>, phone or tract<f>")
     rows = list(csv.DictReader(open(os.path.join(o.data, "MANIFEST.csv"))))
-    for kind in o.kinds.split(","):
+    for kind in kinds:
         out = os.path.join(o.out, kind)
         for i, r in enumerate(rows):
             a, rate = sf.read(os.path.join(o.data, r["audio"]), always_2d=True)
