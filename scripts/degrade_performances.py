@@ -69,9 +69,16 @@ def main():
     for kind in kinds:
         if not re.fullmatch(r"(noise|reverb|rate|tract)\d+(\.\d+)?|phone", kind):
             p.error(f"unknown kind {kind!r}: noise<dB>, reverb<s>, rate<Hz>, phone or tract<f>")
-    rows = list(csv.DictReader(open(os.path.join(o.data, "MANIFEST.csv"))))
+    manifest = os.path.join(o.data, "MANIFEST.csv")
+    if not os.path.isfile(manifest):
+        p.error(f"{manifest}: no such file")
+    rows = list(csv.DictReader(open(manifest)))
     for kind in kinds:
-        out = os.path.join(o.out, kind)
+        # Written beside the final folder and renamed when whole, so that a failure leaves no
+        # half-degraded set to measure.
+        final = os.path.join(o.out, kind)
+        out = final + ".partial"
+        shutil.rmtree(out, ignore_errors=True)
         for i, r in enumerate(rows):
             a, rate = sf.read(os.path.join(o.data, r["audio"]), always_2d=True)
             b, to, scale = degrade(kind, a.mean(1), rate, i)
@@ -97,7 +104,9 @@ def main():
                 if "seconds" in r and kind.startswith("tract"):
                     r = {**r, "seconds": f"{float(r['seconds']) / float(kind[5:]):.3f}"}
                 w.writerow(r)
-        print("wrote", out)
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(out, final)
+        print("wrote", final)
 
 
 if __name__ == "__main__":
