@@ -33,8 +33,9 @@ fn the_jaw_follows_real_performances_in_time_and_beats_loudness() {
     let reports = lipsync::evaluate(&data, &[&AcousticEngine::default()], &mut |_, _| {}).unwrap();
     for set in ["facegood", "grid"] {
         let figures = reports[0].set(set).unwrap();
-        // Measured when the readout was fitted: facegood jaw r 0.837, rounding 0.534, lag +20 ms,
-        // envelope 0.765; grid 0.818, 0.580, -10 ms, envelope 0.601.
+        // This excerpt's figures when the readout was fitted (the whole dev set's are in the
+        // README): facegood jaw r 0.837, rounding 0.534, lag +20 ms, envelope 0.765; grid 0.818,
+        // 0.580, -10 ms, envelope 0.601.
         assert!(figures.jaw_r > 0.8, "{set}: jaw r {}", figures.jaw_r);
         assert!(
             figures.lag_ms.abs() <= 20.0,
