@@ -448,9 +448,11 @@ fn write_lip_sync_table(
         writeln!(out, "{line}")?;
     }
     if rows.iter().any(|r| r.envelope_r.is_none()) {
+        let top_hz = lipsync::ENVELOPE_BAND_HZ[1];
         writeln!(
             out,
-            "\n-: no envelope where the audio is at 8000 Hz or less (its band reaches 4000 Hz)"
+            "\n-: no envelope where the audio is at {} Hz or less (its band reaches {top_hz} Hz)",
+            2.0 * top_hz
         )?;
     }
     Ok(())
