@@ -1,11 +1,12 @@
-//! `emoface eval` on performance data end to end: the committed excerpt of the dev set
-//! (crates/emoface-train/tests/fixtures/lipsync), a Live Link Face take, and bad data.
+//! `emoface eval` on performance data end to end: this project's synthetic performance data
+//! (crates/emoface-train/tests/fixtures/lipsync, in the dev set's manifest layout), a Live Link Face
+//! take, and bad data. None of it needs real speech: the figures are checked against the library's.
 
 mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{emoface, stderr};
+use common::{emoface, speech, stderr};
 use emoface_train::Performance;
 
 fn lipsync_fixture(rel: &str) -> PathBuf {
@@ -58,7 +59,7 @@ fn eval_reports_lip_sync_per_clip_and_set_with_the_envelope() {
             "{header}"
         );
     }
-    for row in ["1114_2_01_30s", "bbaf2n", "(1 clip)"] {
+    for row in ["sentence_de", "syllables_44k", "(1 clip)"] {
         assert!(text.contains(row), "{row} in\n{text}");
     }
 
@@ -104,12 +105,12 @@ fn eval_reports_lip_sync_per_clip_and_set_with_the_envelope() {
     let sets = json["models"][0]["sets"].as_array().expect("sets");
     assert_eq!(
         (sets[0]["set"].clone(), sets[1]["set"].clone()),
-        ("facegood".into(), "grid".into())
+        ("artist".into(), "tracked".into())
     );
 }
 
 /// A Live Link Face take in the app's format (only the columns used here, and a few others), beside
-/// a copy of the grid clip's audio.
+/// a copy of the 44.1 kHz speech fixture (4.6 s, longer than the take).
 fn write_take(dir: &Path) -> PathBuf {
     let mut text = String::from(
         "Timecode,BlendshapeCount,EyeBlinkLeft,JawOpen,MouthFunnel,MouthPucker,HeadYaw\n",
@@ -126,11 +127,7 @@ fn write_take(dir: &Path) -> PathBuf {
     }
     let take = dir.join("MySlate_3_iPhone.csv");
     std::fs::write(&take, text).unwrap();
-    std::fs::copy(
-        lipsync_fixture("grid/bbaf2n.wav"),
-        dir.join("MySlate_3_iPhone.wav"),
-    )
-    .unwrap();
+    std::fs::copy(speech("speech_44k.wav"), dir.join("MySlate_3_iPhone.wav")).unwrap();
     take
 }
 
@@ -173,7 +170,11 @@ fn eval_measures_a_live_link_face_take() {
 #[test]
 fn eval_refuses_bad_performance_data() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(lipsync_fixture("grid/bbaf2n.wav"), dir.path().join("a.wav")).unwrap();
+    std::fs::copy(
+        lipsync_fixture("tracked/syllables_44k.wav"),
+        dir.path().join("a.wav"),
+    )
+    .unwrap();
     std::fs::write(
         dir.path().join("a.csv"),
         "frame,time,JawOpen,MouthPucker\n0,0,0.1,0.2\n1,0.04,0.2,oops\n",

@@ -1,7 +1,9 @@
 //! emoface-train: EmoFace datasets, their validation, and the evaluation of engines against them.
 //!
-//! Score an engine's lip sync against a real performance (here the weights-free engine on the
-//! committed 3 s GRID clip of the lip-sync fixtures):
+//! Score an engine's lip sync against a performance (here the weights-free engine on the 1.6 s
+//! `tracked` clip of the lip-sync fixtures: this project's synthetic voice, five syllables, with
+//! synthetic curves in a video tracker's layout; real performances are in `../shared/realdata`,
+//! never committed):
 //!
 //! ```
 //! use std::path::Path;
@@ -11,13 +13,13 @@
 //!
 //! let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lipsync");
 //! let data = Performance::open_manifest(&dir.join("MANIFEST.csv"))?;
-//! let clip = data.clips.iter().find(|c| c.set == "grid").expect("the manifest has a grid clip");
+//! let clip = data.clips.iter().find(|c| c.set == "tracked").expect("the manifest has a tracked clip");
 //! let speech = emoface::audio::load(&clip.audio)?;
 //! let prediction = clip.predict(&AcousticEngine::default(), &speech)?;
-//! // The manifest gives 2.978 s: floor(2.978 * 60) = 178 frames at 60 fps.
-//! assert_eq!(prediction.len(), 178);
-//! // The jaw follows the performer's (the dev set's figure, measured when the engine was fitted,
-//! // is 0.85).
+//! // The manifest gives 1.6 s: 1.6 * 60 = 96 frames at 60 fps.
+//! assert_eq!(prediction.len(), 96);
+//! // The jaw opens with the vowels as the curves' does (0.81 measured once; on the real dev set's
+//! // video-tracked speakers the README gives 0.77).
 //! assert!(clip.score(&prediction).jaw_r > 0.5);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```

@@ -1,7 +1,7 @@
-//! The lip-sync measure against the dev set's definition, `score.py`, on a committed excerpt of the
-//! dev set (tests/fixtures/lipsync, made by scripts/make_lipsync_fixtures.py): the figures of fixed
-//! prediction files, scipy's band-pass and score.py's envelope; takes against the same curves given
-//! as a manifest; bad data.
+//! The lip-sync measure against the dev set's definition, `score.py`, on this project's synthetic
+//! performance data (tests/fixtures/lipsync, made by scripts/make_lipsync_fixtures.py, which runs
+//! score.py and scipy on them): the figures of fixed prediction files, scipy's band-pass and
+//! score.py's envelope; takes against the same curves given as a manifest; bad data.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -20,6 +20,13 @@ fn fixture(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/lipsync")
         .join(rel)
+}
+
+/// A speech clip of the library's fixtures (espeak-ng, made by this project).
+fn speech(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../emoface/tests/fixtures/speech")
+        .join(name)
 }
 
 fn close(a: f64, b: f64, tol: f64) -> bool {
@@ -190,7 +197,7 @@ fn the_envelope_is_score_pys_at_the_files_own_rate() {
             .fold(0.0, f64::max);
         assert!(worst < 1e-9, "{}: envelope off by {worst:e} dB", clip.name);
     }
-    assert_eq!(rates, [16_000, 44_100], "the grid clip is not resampled");
+    assert_eq!(rates, [16_000, 44_100], "the tracked clip is not resampled");
     // Past the audio's end the window is empty: no level, and a Pearson r of 0 (as numpy's NaN std).
     let level = lipsync::envelope(&[0.1; 1000], 16_000, &[0.0, 1.0]).unwrap();
     assert!(level[0].is_finite() && level[1].is_nan());
@@ -249,7 +256,8 @@ fn take_header() -> String {
 /// A take of `frames` frames at 60 fps from 14:03:27 frame 12, with jaw, pucker and funnel given per
 /// frame as multiples of 1/1024 (exact in f32 and in 10 decimals); its curves as a manifest's curve
 /// CSV, at the frame times the take's reader gives (the envelope's windows start at whole samples, so
-/// the last bit of a time can move one); both beside a copy of the grid clip's audio.
+/// the last bit of a time can move one); both beside a copy of the 44.1 kHz speech fixture (4.6 s,
+/// longer than the take).
 fn write_take(dir: &Path, frames: usize) -> (PathBuf, PathBuf) {
     let header = take_header();
     let columns: Vec<&str> = header.split(',').collect();
@@ -292,7 +300,7 @@ fn write_take(dir: &Path, frames: usize) -> (PathBuf, PathBuf) {
     }
     std::fs::write(dir.join("curves.csv"), curves).unwrap();
     let audio = dir.join("MySlate_7_iPhone.wav");
-    std::fs::copy(fixture("grid/bbaf2n.wav"), &audio).unwrap();
+    std::fs::copy(speech("speech_44k.wav"), &audio).unwrap();
     let manifest = dir.join("MANIFEST.csv");
     std::fs::write(
         &manifest,
@@ -324,7 +332,7 @@ fn a_take_scores_as_its_curves_in_a_manifest() {
         (&b.times, &b.jaw, &b.rounding)
     );
 
-    let pred = formats::read_file(&fixture("pred/1114_2_01_30s.txt")).unwrap();
+    let pred = formats::read_file(&fixture("pred/sentence_de.txt")).unwrap();
     let figures = |clip: &lipsync::PerformanceClip| {
         ClipFigures::new(clip, clip.score(&pred), clip.envelope_r().unwrap())
     };
@@ -374,7 +382,11 @@ fn data_kinds_are_told_from_the_header() {
 /// The error of a manifest whose curve file is `curves`, with the manifest row `row`.
 fn bad_manifest(curves: &str, row: &str) -> Error {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(fixture("grid/bbaf2n.wav"), dir.path().join("a.wav")).unwrap();
+    std::fs::copy(
+        fixture("tracked/syllables_44k.wav"),
+        dir.path().join("a.wav"),
+    )
+    .unwrap();
     std::fs::write(dir.path().join("a.csv"), curves).unwrap();
     let manifest = dir.path().join("MANIFEST.csv");
     std::fs::write(

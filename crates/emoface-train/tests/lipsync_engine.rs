@@ -1,25 +1,95 @@
-//! The weights-free engine's lip sync on the committed excerpt of the real-speech dev set (an artist's
-//! animation of Mandarin speech and a video-tracked English speaker; see tests/fixtures/lipsync).
+//! The weights-free engine's lip sync on an excerpt of the real-speech dev set (an artist's animation
+//! of Mandarin speech and a video-tracked English speaker): facegood clip 1114_2_01 from 30.0 s to
+//! 50.0 s and grid clip bbaf2n whole, read from `../shared/realdata` (or `$EMOFACE_REALDATA`; see
+//! `common::realdata`), which is never committed here. Without it the tests skip, saying so; under
+//! `CI=true` they fail.
 //!
 //! These clips are part of the data the engine's readout was fitted on, so the figures here are
 //! in-sample: the tests guard the engine against regressions in timing, jaw, rounding and robustness,
 //! they do not show that it generalises. The held-out figures (each clip or speaker predicted by a
 //! readout fitted without it) are in the engine's `articulation_model.json` and the README.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 
 use emoface::audio::{self, Speech};
 use emoface::engine::AcousticEngine;
 use emoface_train::lipsync::{self, LipSync, Performance, PerformanceClip};
 
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/lipsync")
-        .join(rel)
+/// The excerpt's artist clip, and the span of it cut out, in seconds.
+const FACEGOOD: &str = "1114_2_01";
+const CUT_S: (f64, f64) = (30.0, 50.0);
+/// The excerpt's video-tracked clip, whole.
+const GRID: &str = "bbaf2n";
+
+/// The excerpt, with the cut clip's audio in a temporary folder that lives as long as it does.
+struct Excerpt {
+    data: Performance,
+    _dir: tempfile::TempDir,
 }
 
-fn data() -> Performance {
-    Performance::open_manifest(&fixture("MANIFEST.csv")).unwrap()
+/// The excerpt from the dev set, or `None` (after saying why) where the dev set is not here.
+fn data() -> Option<Excerpt> {
+    let realdata = common::realdata()?;
+    let all = Performance::open_manifest(&realdata.join("MANIFEST.csv"))
+        .expect("the dev set's MANIFEST.csv reads");
+    let clip = |name: &str| {
+        all.clips
+            .iter()
+            .find(|c| c.name == name)
+            .unwrap_or_else(|| panic!("no clip {name} in {}", all.path.display()))
+    };
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let clips = vec![cut(clip(FACEGOOD), CUT_S, dir.path()), clip(GRID).clone()];
+    Some(Excerpt {
+        data: Performance {
+            path: all.path.clone(),
+            clips,
+        },
+        _dir: dir,
+    })
+}
+
+/// `clip` from `start` to `end` s, named `<name>_<start>s`: its curve frames in that span with their
+/// times re-based to the cut (to 6 significant digits, as the dev set's curve files write times), and
+/// its audio's samples in it, unchanged, in a 16-bit WAV under `dir`.
+fn cut(clip: &PerformanceClip, (start, end): (f64, f64), dir: &Path) -> PerformanceClip {
+    let mut reader = hound::WavReader::open(&clip.audio).expect("the clip's audio is a WAV");
+    let spec = reader.spec();
+    let samples: Vec<i16> = reader
+        .samples::<i16>()
+        .collect::<Result<_, _>>()
+        .expect("the clip's audio is 16-bit");
+    let rate = f64::from(spec.sample_rate);
+    let (from, to) = (
+        (start * rate).round() as usize,
+        (end * rate).round() as usize,
+    );
+    let name = format!("{}_{start}s", clip.name);
+    let audio = dir.join(format!("{name}.wav"));
+    let mut writer = hound::WavWriter::create(&audio, spec).expect("write the cut's WAV");
+    for &sample in &samples[from..to] {
+        writer.write_sample(sample).expect("write the cut's WAV");
+    }
+    writer.finalize().expect("write the cut's WAV");
+    let keep: Vec<usize> = (0..clip.frames())
+        .filter(|&i| (start..end).contains(&clip.times[i]))
+        .collect();
+    let rebased = |t: f64| {
+        format!("{:.5e}", t - start)
+            .parse::<f64>()
+            .expect("a formatted number parses")
+    };
+    PerformanceClip {
+        name,
+        set: clip.set.clone(),
+        audio,
+        curves: clip.curves.clone(),
+        times: keep.iter().map(|&i| rebased(clip.times[i])).collect(),
+        jaw: keep.iter().map(|&i| clip.jaw[i]).collect(),
+        rounding: keep.iter().map(|&i| clip.rounding[i]).collect(),
+    }
 }
 
 fn score(clip: &PerformanceClip, speech: &Speech) -> LipSync {
@@ -29,8 +99,9 @@ fn score(clip: &PerformanceClip, speech: &Speech) -> LipSync {
 
 #[test]
 fn the_jaw_follows_real_performances_in_time_and_beats_loudness() {
-    let data = data();
-    let reports = lipsync::evaluate(&data, &[&AcousticEngine::default()], &mut |_, _| {}).unwrap();
+    let Some(excerpt) = data() else { return };
+    let reports =
+        lipsync::evaluate(&excerpt.data, &[&AcousticEngine::default()], &mut |_, _| {}).unwrap();
     for set in ["facegood", "grid"] {
         let figures = reports[0].set(set).unwrap();
         // This excerpt's figures when the readout was fitted (the whole dev set's are in the
@@ -56,15 +127,17 @@ fn the_jaw_follows_real_performances_in_time_and_beats_loudness() {
     }
 }
 
-/// The facegood excerpt's clip and its speech.
-fn facegood() -> (PerformanceClip, Speech) {
-    let clip = data()
+/// The facegood excerpt's clip and its speech, or `None` where the dev set is not here.
+fn facegood() -> Option<(PerformanceClip, Speech)> {
+    let excerpt = data()?;
+    let clip = excerpt
+        .data
         .clips
         .into_iter()
         .find(|c| c.set == "facegood")
-        .unwrap();
-    let speech = audio::load(&clip.audio).unwrap();
-    (clip, speech)
+        .expect("the excerpt has a facegood clip");
+    let speech = audio::load(&clip.audio).expect("the cut's audio decodes");
+    Some((clip, speech))
 }
 
 /// Jaw r of `degraded` at most `drop` below that of `clean`, and its lag within `lag_ms`.
@@ -90,7 +163,9 @@ fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
 
 #[test]
 fn a_quiet_recording_animates_as_a_loud_one() {
-    let (clip, speech) = facegood();
+    let Some((clip, speech)) = facegood() else {
+        return;
+    };
     // 30 dB down: the readout sees levels relative to the speaker's, not to full scale.
     let quiet: Vec<f32> = speech.samples().iter().map(|v| v * 0.0316).collect();
     let (loud, quiet) = (
@@ -108,7 +183,9 @@ fn a_quiet_recording_animates_as_a_loud_one() {
 
 #[test]
 fn room_noise_under_the_speech_keeps_the_jaw_and_lips_on_it() {
-    let (clip, speech) = facegood();
+    let Some((clip, speech)) = facegood() else {
+        return;
+    };
     let clean = score(&clip, &speech);
     // White noise 20 dB below the speech's RMS level: a quiet room, a cheap microphone.
     let samples = speech.samples();
@@ -137,7 +214,9 @@ fn room_noise_under_the_speech_keeps_the_jaw_and_lips_on_it() {
 
 #[test]
 fn a_reverberant_room_keeps_the_jaw_on_the_speech() {
-    let (clip, speech) = facegood();
+    let Some((clip, speech)) = facegood() else {
+        return;
+    };
     let clean = score(&clip, &speech);
     // A room whose sound decays 60 dB in 0.7 s (a bare office): the direct sound, then from 5 ms on a
     // tail of velvet noise (a random-sign impulse every 0.5 ms on average, each at its own place in

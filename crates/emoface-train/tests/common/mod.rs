@@ -1,9 +1,51 @@
-//! Builders of small synthetic datasets for the tests.
+//! Builders of small synthetic datasets for the tests, and where the real-speech dev set is.
 #![allow(dead_code)] // each test file uses its own subset
 
 use std::path::{Path, PathBuf};
 
 use emoface::CONTROL_COUNT;
+
+/// The real-speech dev set (real speech with performance curves, gathered from other public
+/// repositories and so never committed here): the folder `$EMOFACE_REALDATA` names, or else
+/// `shared/realdata` beside the workspace root (`../shared/realdata` from it, where CI has it).
+/// `None` where it has no `MANIFEST.csv`, after one line saying why the test skips; under `CI=true`
+/// the test fails instead, naming the folder.
+pub fn realdata() -> Option<PathBuf> {
+    let named = std::env::var_os("EMOFACE_REALDATA");
+    let dir = match &named {
+        Some(dir) => PathBuf::from(dir),
+        None => {
+            let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .ancestors()
+                .nth(2)
+                .expect("the crate is two folders below the workspace root");
+            root.parent()
+                .unwrap_or(Path::new(".."))
+                .join("shared/realdata")
+        }
+    };
+    if dir.join("MANIFEST.csv").is_file() {
+        return Some(dir);
+    }
+    let what = if named.is_some() {
+        format!(
+            "{} (EMOFACE_REALDATA: real speech with performance curves) is not here",
+            dir.display()
+        )
+    } else {
+        format!(
+            "{} (../shared/realdata: real speech with performance curves) is not here; set \
+             EMOFACE_REALDATA to its folder",
+            dir.display()
+        )
+    };
+    assert!(
+        std::env::var_os("CI").is_none_or(|v| v != "true"),
+        "{what}, and CI=true: CI has ../shared beside the clone, so the test fails instead of skipping"
+    );
+    eprintln!("skipped: {what}");
+    None
+}
 
 /// Write a 16-bit mono WAV of `samples` samples at `rate` Hz: a 220 Hz tone at half scale, so that
 /// the decoder has real signal (16 kHz files decode bit-exact, so the length is exactly `samples`).
