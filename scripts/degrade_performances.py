@@ -13,10 +13,10 @@ measures the engines on it; the figures compare with those of the clean data, th
 is computed on the degraded audio). Kinds:
 
   noise<dB>     white noise that many dB below the speech level (the RMS of the louder half of the
-                samples), as scripts/train_acoustic_model.py adds it (other draws)
+                samples), as `emoface fit-acoustic` adds it (emoface_train::acoustic::copies)
   reverb<s>     a room of that reverberation time (RT60): the direct sound, then from 5 ms on Gaussian
-                noise decaying 60 dB in that time, as loud in all as the direct sound; the training
-                script's room model (other draws)
+                noise decaying 60 dB in that time, as loud in all as the direct sound; the fit's
+                room model
   rate<Hz>      resampled to that rate (8000: the envelope is not defined there; `eval` shows -)
   phone         a 300-3400 Hz band (4th-order Butterworth) at 8 kHz: a telephone line
   tract<f>      every frequency and the tempo times f (resampled, played at the old rate; the
@@ -30,11 +30,43 @@ from fractions import Fraction
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import butter, resample_poly, sosfilt
-
-from train_acoustic_model import reverberant, white_noise
+from scipy.signal import butter, fftconvolve, resample_poly, sosfilt
 
 DEFAULT_KINDS = "noise30,noise20,reverb0.3,reverb0.7,rate16000,rate8000,phone,tract0.85,tract1.15"
+
+
+def speech_level(a):
+    """The RMS of the louder half of the samples."""
+    return np.sqrt(np.mean(a[loud_half(a)] ** 2))
+
+
+def loud_half(a):
+    return np.abs(a) > np.median(np.abs(a))
+
+
+def white_noise(a, db, rng):
+    """`a` with white noise `db` below its speech level."""
+    return a + rng.standard_normal(len(a)) * speech_level(a) * 10 ** (-db / 20)
+
+
+def reverberant(a, rate, rt60, rng):
+    """`a` in a room of reverberation time rt60 (see room_response), at `a`'s speech level (over the
+    same samples)."""
+    wet = fftconvolve(a, room_response(rate, rt60, rng))[: len(a)]
+    return wet * speech_level(a) / np.sqrt(np.mean(wet[loud_half(a)] ** 2))
+
+
+def room_response(rate, rt60, rng):
+    """A room's impulse response: the direct sound, then from 5 ms on Gaussian noise decaying 60 dB
+    in rt60 seconds (the statistical model of a diffuse reverberant tail), at a direct-to-reverberant
+    ratio of 0 dB."""
+    n = int(rate * rt60)
+    t = np.arange(n) / rate
+    tail = rng.standard_normal(n) * 10 ** (-3 * t / rt60)
+    tail[: int(0.005 * rate)] = 0.0
+    h = tail / np.sqrt((tail ** 2).sum())
+    h[0] = 1.0
+    return h
 
 
 def degrade(kind, a, rate, seed):

@@ -1,6 +1,7 @@
-//! The one place the command builds an engine: the weights-free engine, or the neural network of a
-//! checkpoint, for every subcommand that animates (`animate`, `batch`, `eval`, `serve`, `live`),
-//! and the flags that choose it.
+//! The one place the command builds an engine: the weights-free engine (with its shipped readout or
+//! one fitted by `emoface fit-acoustic`), or the neural network of a checkpoint, for every
+//! subcommand that animates (`animate`, `batch`, `eval`, `serve`, `live`), and the flags that
+//! choose it.
 
 use std::path::Path;
 
@@ -8,6 +9,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
+use emoface::engine::acoustic::readout::ArticulationModel;
 use emoface::engine::{AcousticEngine, AcousticSettings, Engine};
 use emoface_neural::checkpoint::{self, Source, Weights};
 use emoface_neural::engine::DEFAULT_OVERLAP_S;
@@ -18,7 +20,8 @@ pub type BoxedEngine = Box<dyn Engine + Send + Sync>;
 
 /// What to build: the weights-free engine with its settings, or a checkpoint with how to run it.
 pub struct EngineSpec<'a> {
-    /// Checkpoint of the neural engine; `None` for the weights-free engine.
+    /// Checkpoint of the neural engine, or a readout of the weights-free engine (`.json`); `None`
+    /// for the weights-free engine with its shipped readout.
     pub model: Option<&'a Path>,
     /// Settings of the weights-free engine.
     pub acoustic: AcousticSettings,
@@ -55,11 +58,14 @@ impl<'a> EngineSpec<'a> {
         }
     }
 
-    /// Build it (a checkpoint is read and checked here).
+    /// Build it (a checkpoint or a readout is read and checked here).
     pub fn build(&self) -> Result<BoxedEngine> {
         let Some(path) = self.model else {
             return Ok(Box::new(AcousticEngine::new(self.acoustic.clone())?));
         };
+        if is_readout(path) {
+            return self.acoustic_with(path);
+        }
         let weights = load(path)?.on(&self.device);
         let model = EmoFace::from_weights_with(&weights, self.precision)
             .with_context(|| format!("{}", path.display()))?;
@@ -77,6 +83,36 @@ impl<'a> EngineSpec<'a> {
             None => engine,
         }))
     }
+
+    /// The weights-free engine with the readout in `path`; the neural engine's own settings are
+    /// refused with it rather than ignored.
+    fn acoustic_with(&self, path: &Path) -> Result<BoxedEngine> {
+        if self.long != LongAudio::Auto
+            || self.precision != Precision::F32
+            || self.stream.is_some()
+            || !self.device.is_cpu()
+        {
+            anyhow::bail!(
+                "{}: a readout of the weights-free engine; --exact, --window-s, --precision, \
+                 --device and the stream flags are for EmoFace checkpoints",
+                path.display()
+            );
+        }
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let readout =
+            ArticulationModel::from_json(&text).with_context(|| format!("{}", path.display()))?;
+        Ok(Box::new(AcousticEngine::with_readout(
+            self.acoustic.clone(),
+            readout,
+        )?))
+    }
+}
+
+/// A model path that names a readout of the weights-free engine: a `.json` file.
+pub fn is_readout(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"))
 }
 
 /// Read a checkpoint, saying when its state_dict sat under a key.

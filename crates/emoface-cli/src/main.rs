@@ -22,8 +22,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 use commands::{
-    animate, batch, blink, controls, convert, dataset, eval, export, inspect, live, post, preview,
-    serve, train,
+    animate, batch, blink, controls, convert, dataset, eval, export, fit_acoustic, inspect, live,
+    post, preview, serve, train,
 };
 
 /// Speech in, emotional MetaHuman face animation out.
@@ -121,7 +121,8 @@ enum Command {
     /// `animate --emotion neutral --no-blink --no-gaze` does; reported are jaw r, rounding r, the
     /// lag that maximises jaw r and the r there, next to the jaw r of the speech's loudness envelope.
     ///
-    /// --model takes a checkpoint or `acoustic` for the weights-free engine (the default) and may be
+    /// --model takes a checkpoint, a readout of the weights-free engine (.json, from `emoface
+    /// fit-acoustic`) or `acoustic` for the weights-free engine as shipped (the default), and may be
     /// repeated to compare models side by side.
     Eval(eval::EvalArgs),
     /// Train the EmoFace network on a dataset: `emoface train --data DATA --out RUN/`.
@@ -133,6 +134,16 @@ enum Command {
     /// `animate --model`), RUN/metrics.jsonl, RUN/loss.png and the training state, from which
     /// `--resume RUN` continues exactly, after a kill too.
     Train(Box<train::TrainArgs>),
+    /// Fit the weights-free engine's readout on performance data: `emoface fit-acoustic --data
+    /// DATA -o actor.json`.
+    ///
+    /// DATA is a performance manifest (as `eval` takes). The readout (jaw opening and lip rounding
+    /// from the engine's level, voicing and F1 cues) is fitted by ridge regression on every clip as
+    /// recorded and in copies with noise and in rooms. `animate --model actor.json` (and every
+    /// command that takes --model) animates with it. --held-out also fits without each set and
+    /// each speaker and scores what was left out: the figures that say how a readout will do on
+    /// voices it never heard.
+    FitAcoustic(fit_acoustic::FitAcousticArgs),
 }
 
 fn main() -> ExitCode {
@@ -155,6 +166,7 @@ fn main() -> ExitCode {
         Command::Dataset(cmd) => dataset::run(cmd),
         Command::Eval(args) => eval::eval(args),
         Command::Train(args) => train::run(*args),
+        Command::FitAcoustic(args) => fit_acoustic::fit_acoustic(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

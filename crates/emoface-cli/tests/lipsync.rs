@@ -6,7 +6,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{emoface, speech, stderr};
+use common::{emoface, speech, stderr, temp_files};
 use emoface_train::Performance;
 
 fn lipsync_fixture(rel: &str) -> PathBuf {
@@ -21,6 +21,19 @@ fn path_str(p: &Path) -> &str {
 
 fn stdout(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Run `emoface` with `args`, which must fail with one error line that contains `says`; the line.
+fn refused(args: &[&str], says: &str) -> String {
+    let out = emoface(args);
+    let err = stderr(&out);
+    assert!(!out.status.success(), "{args:?} was taken");
+    assert!(
+        err.starts_with("error: ") && err.contains(says) && !err.contains("panicked"),
+        "{args:?}: {err}"
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
+    err
 }
 
 #[test]
@@ -198,12 +211,9 @@ fn eval_refuses_bad_performance_data() {
     );
     assert_eq!(err.lines().count(), 1, "{err}");
 
-    let out = emoface(&["eval", "--data", path_str(&manifest), "--audio", "a.wav"]);
-    assert!(!out.status.success());
-    assert!(
-        stderr(&out).contains("--audio is for a Live Link Face take"),
-        "{}",
-        stderr(&out)
+    refused(
+        &["eval", "--data", path_str(&manifest), "--audio", "a.wav"],
+        "--audio is for a Live Link Face take",
     );
 }
 
@@ -255,4 +265,205 @@ fn eval_measures_telephone_audio_without_the_envelope() {
     assert!(model["clips"][0]["envelope_r"].is_null(), "{model}");
     assert!(model["sets"][0]["envelope_r"].is_null(), "{model}");
     assert!(model["clips"][0]["jaw_r"].is_f64(), "{model}");
+}
+
+/// `emoface fit-acoustic` on the synthetic performance data (two sets of one clip each), into `dir`.
+fn fit_readout(dir: &Path, extra: &[&str]) -> (PathBuf, std::process::Output) {
+    let readout = dir.join("readout.json");
+    let manifest = lipsync_fixture("MANIFEST.csv");
+    let mut args = vec![
+        "fit-acoustic",
+        "--data",
+        path_str(&manifest),
+        "-o",
+        path_str(&readout),
+    ];
+    args.extend_from_slice(extra);
+    let out = emoface(&args);
+    (readout, out)
+}
+
+#[test]
+fn fit_acoustic_writes_a_readout_that_animate_and_eval_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let (readout, out) = fit_readout(dir.path(), &["--held-out", "--clean-only"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("fitted on 2 clips"), "{text}");
+    // Each set scored by a readout fitted on the other alone; no set here has two speakers.
+    for set in ["artist", "tracked"] {
+        assert!(
+            text.lines().any(|l| l.starts_with("without the set")
+                && l.contains(" clean ")
+                && l.contains(set)),
+            "no held-out line for {set} in\n{text}"
+        );
+    }
+    assert!(!text.contains("without each speaker"), "{text}");
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&readout).unwrap()).unwrap();
+    let inputs = file["options"]["layout"]["offsets"]
+        .as_array()
+        .unwrap()
+        .len()
+        * 3
+        + file["options"]["layout"]["activity_spans"]
+            .as_array()
+            .unwrap()
+            .len()
+            * 2;
+    assert_eq!(
+        file["readouts"]["open"]["weights"]
+            .as_array()
+            .unwrap()
+            .len(),
+        inputs
+    );
+    assert_eq!(file["held_out"].as_array().unwrap().len(), 2, "{file}");
+    assert_eq!(file["fitted_on"].as_array().unwrap().len(), 2, "{file}");
+
+    // The readout animates: the same frames as the shipped engine gives, other values.
+    let clip = speech("speech_16k.wav");
+    let (fitted, shipped) = (
+        dir.path().join("fitted.txt"),
+        dir.path().join("shipped.txt"),
+    );
+    for (out_path, model) in [(&fitted, Some(&readout)), (&shipped, None)] {
+        let mut args = vec![
+            "animate",
+            path_str(&clip),
+            "-o",
+            path_str(out_path),
+            "--no-blink",
+            "--no-gaze",
+        ];
+        if let Some(model) = model {
+            args.extend(["--model", path_str(model)]);
+        }
+        let out = emoface(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let (a, b) = (
+        std::fs::read_to_string(&fitted).unwrap(),
+        std::fs::read_to_string(&shipped).unwrap(),
+    );
+    assert_eq!(a.lines().count(), 278);
+    assert_eq!(a.lines().count(), b.lines().count());
+    assert_ne!(
+        a, b,
+        "a readout fitted on two synthetic clips is not the shipped one"
+    );
+
+    // eval takes it as a model beside the shipped engine.
+    let manifest = lipsync_fixture("MANIFEST.csv");
+    let out = emoface(&[
+        "eval",
+        "--data",
+        path_str(&manifest),
+        "--model",
+        "acoustic",
+        "--model",
+        path_str(&readout),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("readout.json"), "{}", stdout(&out));
+}
+
+#[test]
+fn fit_acoustic_refuses_bad_options_and_data_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = lipsync_fixture("MANIFEST.csv");
+    let readout = dir.path().join("readout.json");
+    let fit = |data: &Path, out: &Path, extra: &[&str], says: &str| {
+        let mut args = vec![
+            "fit-acoustic",
+            "--data",
+            path_str(data),
+            "-o",
+            path_str(out),
+        ];
+        args.extend_from_slice(extra);
+        refused(&args, says);
+        assert!(!out.exists(), "{extra:?} left a readout");
+    };
+    fit(
+        &manifest,
+        &readout,
+        &["--lambda", "-1"],
+        "lambda -1 must be above 0",
+    );
+    fit(
+        &manifest,
+        &readout,
+        &["--noise-db", "20,loud"],
+        "--noise-db: \"loud\" is not a number",
+    );
+    fit(
+        &manifest,
+        &readout,
+        &["--room-s", "5"],
+        "reverberation time 5 s must be within 0.05..3",
+    );
+    fit(
+        &manifest,
+        &readout,
+        &["--copy-weight", "-0.5"],
+        "copy weight -0.5 must be 0 or more",
+    );
+    fit(
+        &manifest,
+        &dir.path().join("readout.txt"),
+        &[],
+        "a readout file is JSON",
+    );
+    // A dataset of the 174 controls is not performance data.
+    let dataset = dir.path().join("data");
+    std::fs::create_dir_all(dataset.join("WAV")).unwrap();
+    fit(&dataset, &readout, &[], "not performance data");
+    assert!(
+        temp_files(dir.path()).is_empty(),
+        "{:?}",
+        temp_files(dir.path())
+    );
+}
+
+#[test]
+fn a_bad_readout_file_is_named_and_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = speech("speech_16k.wav");
+    let out_file = dir.path().join("out.txt");
+    let animate = |model: &Path, extra: &[&str], says: &str| {
+        let mut args = vec![
+            "animate",
+            path_str(&clip),
+            "-o",
+            path_str(&out_file),
+            "--model",
+            path_str(model),
+        ];
+        args.extend_from_slice(extra);
+        let err = refused(&args, says);
+        assert!(err.contains(path_str(model)), "the file is named: {err}");
+    };
+    let write = |name: &str, text: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let short = write(
+        "short.json",
+        r#"{"layout": {"offsets": [0], "activity_spans": []}, "readouts": {"open": {"weights": [1, 2], "bias": 0}, "round": {"weights": [1, 2, 3], "bias": 0}}}"#,
+    );
+    animate(
+        &short,
+        &[],
+        "readout open: 2 weights for a layout of 3 inputs",
+    );
+    let other = write("notes.json", r#"{"hello": "world"}"#);
+    animate(&other, &[], "not a readout file");
+    // The neural engine's flags do not apply to a readout.
+    let (readout, out) = fit_readout(dir.path(), &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    animate(&readout, &["--exact"], "are for EmoFace checkpoints");
+    assert!(!out_file.exists());
 }

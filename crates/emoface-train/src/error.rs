@@ -150,6 +150,12 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A readout of the weights-free engine that cannot be used.
+    #[error(transparent)]
+    Readout(#[from] emoface::engine::acoustic::readout::ReadoutError),
+    /// A readout fit without a solution.
+    #[error(transparent)]
+    Ridge(#[from] crate::acoustic::RidgeError),
     /// A training state that cannot be resumed from.
     #[error("{}: {detail}", path.display())]
     State { path: PathBuf, detail: String },
@@ -213,6 +219,8 @@ impl Error {
             Error::Options(_) => "options",
             Error::Write { .. } => "write",
             Error::State { .. } => "state",
+            Error::Readout(_) => "readout",
+            Error::Ridge(_) => "ridge",
         }
     }
 }

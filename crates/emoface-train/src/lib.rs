@@ -34,6 +34,9 @@
 //!   performance manifest or a Live Link Face take): jaw r, rounding r, best lag and the loudness
 //!   envelope's baseline, per clip and per set, as the dev set's `score.py` defines them.
 //!
+//! - [`acoustic`]: fitting the weights-free engine's readout on performance data, with degraded
+//!   copies, and its validation on sets and speakers left out of the fit.
+//!
 //! - [`init`]: fresh parameters for a network config, seeded and initialised as PyTorch and
 //!   transformers initialise them, optionally with wav2vec 2.0 from a Hugging Face checkpoint.
 //! - [`optim`]: Adam with PyTorch's semantics and StepLR.
@@ -43,6 +46,7 @@
 //!
 //! Every problem is an [`Error`] that names the file it is in, and the line where the file has lines.
 
+pub mod acoustic;
 pub mod dataset;
 mod error;
 pub mod eval;

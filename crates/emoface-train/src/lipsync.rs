@@ -70,6 +70,8 @@ pub const TAKE_SET: &str = "take";
 /// Extensions of a take's audio beside its CSV, tried in this order (lower case, then upper case).
 pub const TAKE_AUDIO_EXTENSIONS: [&str; 7] = ["wav", "mov", "m4a", "mp4", "flac", "mp3", "ogg"];
 
+/// The optional column of a performance manifest that names the speaker.
+const SPEAKER_COLUMN: &str = "speaker";
 /// Columns a performance manifest must have.
 const MANIFEST_COLUMNS: [&str; 5] = ["audio", "curves", "set", "jaw", "rounding"];
 /// The time column of a curve file, in seconds.
@@ -155,6 +157,9 @@ pub struct PerformanceClip {
     pub name: String,
     /// The set the clip belongs to (the manifest's `set`; [`TAKE_SET`] for a take).
     pub set: String,
+    /// Who speaks (the manifest's optional `speaker` column), so that a validation can leave a
+    /// whole speaker out; `None` where the manifest does not say.
+    pub speaker: Option<String>,
     pub audio: PathBuf,
     /// The curve file (a manifest's curve CSV, or the take).
     pub curves: PathBuf,
@@ -177,9 +182,9 @@ pub struct Performance {
 impl Performance {
     /// A performance manifest: a CSV with a header and at least the columns `audio`, `curves`
     /// (paths, relative ones from the manifest's folder), `set`, `jaw` (the jaw column's name in the
-    /// curve file) and `rounding` (the rounding columns' names, `;`-separated); others (such as
-    /// `fps`) are ignored. A curve file is a CSV with a header, a `time` column in seconds and the
-    /// named columns.
+    /// curve file) and `rounding` (the rounding columns' names, `;`-separated), and optionally
+    /// `speaker`; others (such as `fps`) are ignored. A curve file is a CSV with a header, a `time`
+    /// column in seconds and the named columns.
     pub fn open_manifest(path: &Path) -> Result<Performance> {
         let table = manifest::read(path, ManifestKind::Csv)?;
         let bad = |line: usize, problem: String| Error::Manifest {
@@ -204,6 +209,10 @@ impl Performance {
                 })?;
         }
         let [audio, curves, set, jaw, rounding] = columns;
+        let speaker = table
+            .columns
+            .iter()
+            .find(|h| h.eq_ignore_ascii_case(SPEAKER_COLUMN));
         let base = path.parent().unwrap_or(Path::new(""));
         let mut clips = Vec::new();
         for row in &table.rows {
@@ -232,9 +241,16 @@ impl Performance {
             }
             let (times, jaw, rounding) =
                 read_curves(&curves, field(jaw, "jaw column")?, &rounding_columns)?;
+            let speaker = speaker
+                .and_then(|c| fields.get(c.as_str()))
+                .and_then(|v| v.as_str())
+                .map(str::trim)
+                .filter(|v| !v.is_empty())
+                .map(str::to_string);
             clips.push(PerformanceClip {
                 name: file_stem(&audio),
                 set: field(set, "set")?.to_string(),
+                speaker,
                 audio,
                 curves,
                 times,
@@ -288,6 +304,7 @@ impl Performance {
             clips: vec![PerformanceClip {
                 name: file_stem(take),
                 set: TAKE_SET.to_string(),
+                speaker: None,
                 audio,
                 curves: take.to_path_buf(),
                 times: read.times().to_vec(),

@@ -1,143 +1,127 @@
-//! The weights-free engine's lip sync on an excerpt of the real-speech dev set (an artist's animation
-//! of Mandarin speech and a video-tracked English speaker): facegood clip 1114_2_01 from 30.0 s to
-//! 50.0 s and grid clip bbaf2n whole, read from `../shared/realdata` (or `$EMOFACE_REALDATA`; see
-//! `common::realdata`), which is never committed here. Without it the tests skip, saying so; under
-//! `CI=true` they fail.
+//! The weights-free engine's lip sync on real speech it was not fitted on: the dev set in
+//! `../shared/realdata` (or `$EMOFACE_REALDATA`; see `common::realdata`), an artist's animation of
+//! Mandarin speech (facegood) and six video-tracked English speakers (grid), never committed here.
+//! Without it the tests skip, saying so; under `CI=true` they fail.
 //!
-//! These clips are part of the data the engine's readout was fitted on, so the figures here are
-//! in-sample: the tests guard the engine against regressions in timing, jaw, rounding and robustness,
-//! they do not show that it generalises. The held-out figures (each clip or speaker predicted by a
-//! readout fitted without it) are in the engine's `articulation_model.json` and the README.
+//! The shipped readout was fitted on this very data, so its figures here would be in-sample. These
+//! tests run the fitting code instead (`emoface_train::acoustic::Fitter`, as `emoface fit-acoustic`
+//! does) and score each set with a readout fitted without it, and each grid speaker with one fitted
+//! without them: what a voice, a language and a recording chain the readout never heard get.
 
 mod common;
 
-use std::path::Path;
+use std::sync::OnceLock;
 
 use emoface::audio::{self, Speech};
-use emoface::engine::AcousticEngine;
-use emoface_train::lipsync::{self, LipSync, Performance, PerformanceClip};
+use emoface::engine::{AcousticEngine, AcousticSettings};
+use emoface_train::acoustic::{FitOptions, Fitter, HeldOut, Split};
+use emoface_train::lipsync::{LipSync, Performance, PerformanceClip};
 
-/// The excerpt's artist clip, and the span of it cut out, in seconds.
-const FACEGOOD: &str = "1114_2_01";
-const CUT_S: (f64, f64) = (30.0, 50.0);
-/// The excerpt's video-tracked clip, whole.
-const GRID: &str = "bbaf2n";
-
-/// The excerpt, with the cut clip's audio in a temporary folder that lives as long as it does.
-struct Excerpt {
-    data: Performance,
-    _dir: tempfile::TempDir,
-}
-
-/// The excerpt from the dev set, or `None` (after saying why) where the dev set is not here.
-fn data() -> Option<Excerpt> {
-    let realdata = common::realdata()?;
-    let all = Performance::open_manifest(&realdata.join("MANIFEST.csv"))
-        .expect("the dev set's MANIFEST.csv reads");
-    let clip = |name: &str| {
-        all.clips
-            .iter()
-            .find(|c| c.name == name)
-            .unwrap_or_else(|| panic!("no clip {name} in {}", all.path.display()))
-    };
-    let dir = tempfile::tempdir().expect("a temporary folder");
-    let clips = vec![cut(clip(FACEGOOD), CUT_S, dir.path()), clip(GRID).clone()];
-    Some(Excerpt {
-        data: Performance {
-            path: all.path.clone(),
-            clips,
-        },
-        _dir: dir,
+/// The dev set, read once for every test of this file.
+fn dev_set() -> Option<&'static Performance> {
+    static DATA: OnceLock<Option<Performance>> = OnceLock::new();
+    DATA.get_or_init(|| {
+        let dir = common::realdata()?;
+        Some(
+            Performance::open_manifest(&dir.join("MANIFEST.csv"))
+                .expect("the dev set's MANIFEST.csv reads"),
+        )
     })
+    .as_ref()
 }
 
-/// `clip` from `start` to `end` s, named `<name>_<start>s`: its curve frames in that span with their
-/// times re-based to the cut (to 6 significant digits, as the dev set's curve files write times), and
-/// its audio's samples in it, unchanged, in a 16-bit WAV under `dir`.
-fn cut(clip: &PerformanceClip, (start, end): (f64, f64), dir: &Path) -> PerformanceClip {
-    let mut reader = hound::WavReader::open(&clip.audio).expect("the clip's audio is a WAV");
-    let spec = reader.spec();
-    let samples: Vec<i16> = reader
-        .samples::<i16>()
-        .collect::<Result<_, _>>()
-        .expect("the clip's audio is 16-bit");
-    let rate = f64::from(spec.sample_rate);
-    let (from, to) = (
-        (start * rate).round() as usize,
-        (end * rate).round() as usize,
-    );
-    let name = format!("{}_{start}s", clip.name);
-    let audio = dir.join(format!("{name}.wav"));
-    let mut writer = hound::WavWriter::create(&audio, spec).expect("write the cut's WAV");
-    for &sample in &samples[from..to] {
-        writer.write_sample(sample).expect("write the cut's WAV");
-    }
-    writer.finalize().expect("write the cut's WAV");
-    let keep: Vec<usize> = (0..clip.frames())
-        .filter(|&i| (start..end).contains(&clip.times[i]))
-        .collect();
-    let rebased = |t: f64| {
-        format!("{:.5e}", t - start)
-            .parse::<f64>()
-            .expect("a formatted number parses")
-    };
-    PerformanceClip {
-        name,
-        set: clip.set.clone(),
-        audio,
-        curves: clip.curves.clone(),
-        times: keep.iter().map(|&i| rebased(clip.times[i])).collect(),
-        jaw: keep.iter().map(|&i| clip.jaw[i]).collect(),
-        rounding: keep.iter().map(|&i| clip.rounding[i]).collect(),
-    }
+/// The dev set analysed for fitting, with the shipped options (clean and degraded copies), once.
+fn fitter() -> Option<&'static Fitter<'static>> {
+    static FITTER: OnceLock<Fitter<'static>> = OnceLock::new();
+    let data = dev_set()?;
+    Some(FITTER.get_or_init(|| {
+        Fitter::new(data, FitOptions::default(), &mut |_, _| {}).expect("the dev set analyses")
+    }))
 }
 
-fn score(clip: &PerformanceClip, speech: &Speech) -> LipSync {
-    let prediction = clip.predict(&AcousticEngine::default(), speech).unwrap();
-    clip.score(&prediction)
+/// Every held-out figure, on the clean audio and on the degraded copies, once.
+fn held_out() -> Option<&'static [HeldOut]> {
+    static HELD_OUT: OnceLock<Vec<HeldOut>> = OnceLock::new();
+    let fitter = fitter()?;
+    Some(HELD_OUT.get_or_init(|| fitter.held_out(true, &mut |_, _| {}).expect("held out")))
+}
+
+/// The figure of `split` on `set` and `audio` ("clean", or a degraded copy's name).
+fn find<'a>(all: &'a [HeldOut], split: Split, set: &str, audio: &str) -> &'a HeldOut {
+    all.iter()
+        .find(|h| h.split == split && h.figures.set == set && h.audio == audio)
+        .unwrap_or_else(|| panic!("no held-out figure {split:?} {set} {audio}"))
 }
 
 #[test]
-fn the_jaw_follows_real_performances_in_time_and_beats_loudness() {
-    let Some(excerpt) = data() else { return };
-    let reports =
-        lipsync::evaluate(&excerpt.data, &[&AcousticEngine::default()], &mut |_, _| {}).unwrap();
-    for set in ["facegood", "grid"] {
-        let figures = reports[0].set(set).unwrap();
-        // This excerpt's figures when the readout was fitted (the whole dev set's are in the
-        // README): facegood jaw r 0.837, rounding 0.534, lag +20 ms, envelope 0.765; grid 0.818,
-        // 0.580, -10 ms, envelope 0.601.
-        assert!(figures.jaw_r > 0.8, "{set}: jaw r {}", figures.jaw_r);
+fn a_readout_fitted_without_a_set_follows_its_jaw_better_than_loudness() {
+    let Some(all) = held_out() else { return };
+    // Measured when these figures were chosen (the shipped options, seed 0): facegood fitted on
+    // grid alone jaw r 0.820 (envelope 0.752), lag +10 ms; grid fitted on facegood alone 0.713
+    // (0.474), -3 ms; each grid speaker fitted without them 0.724, +2 ms.
+    for (split, set, floor) in [
+        (Split::WithoutSet, "facegood", 0.80),
+        (Split::WithoutSet, "grid", 0.68),
+        (Split::WithoutSpeaker, "grid", 0.68),
+    ] {
+        let f = &find(all, split, set, "clean").figures;
+        let envelope = f
+            .envelope_r
+            .expect("the dev set's rates hold the envelope's band");
         assert!(
-            figures.lag_ms.abs() <= 20.0,
-            "{set}: the mouth leads or lags by {} ms",
-            figures.lag_ms
-        );
-        let envelope_r = figures.envelope_r.unwrap();
-        assert!(
-            figures.jaw_r > envelope_r + 0.05,
-            "{set}: jaw r {} against the loudness envelope's {envelope_r}",
-            figures.jaw_r,
+            f.jaw_r > floor && f.jaw_r > envelope + 0.05,
+            "{set} ({split:?}): jaw r {:.3}, the loudness envelope's {envelope:.3}",
+            f.jaw_r
         );
         assert!(
-            figures.rounding_r > 0.45,
-            "{set}: rounding r {}",
-            figures.rounding_r
+            f.lag_ms.abs() <= 20.0,
+            "{set} ({split:?}): the mouth leads or lags by {:.0} ms",
+            f.lag_ms
         );
     }
 }
 
-/// The facegood excerpt's clip and its speech, or `None` where the dev set is not here.
-fn facegood() -> Option<(PerformanceClip, Speech)> {
-    let excerpt = data()?;
-    let clip = excerpt
-        .data
+#[test]
+fn in_noise_a_room_and_a_telephone_band_the_jaw_still_beats_loudness() {
+    let Some(all) = held_out() else { return };
+    // The floor: on no copy may the jaw follow the speech worse than the copy's own loudness does.
+    // Measured: the smallest margin is facegood in the 0.7 s room, jaw r 0.682 against 0.665.
+    let degraded: Vec<&HeldOut> = all.iter().filter(|h| h.audio != "clean").collect();
+    assert_eq!(degraded.len(), 9, "three copies of three held-out figures");
+    for h in degraded {
+        let f = &h.figures;
+        let envelope = f
+            .envelope_r
+            .expect("16 kHz copies hold the envelope's band");
+        assert!(
+            f.jaw_r > envelope,
+            "{} ({:?}) {}: jaw r {:.3}, the loudness envelope's {envelope:.3}",
+            f.set,
+            h.split,
+            h.audio,
+            f.jaw_r
+        );
+    }
+}
+
+/// The engine with a readout fitted on grid alone, and facegood's first clip with its speech: an
+/// artist's animation of a voice, a language and a recording the readout never heard.
+fn unseen() -> Option<(AcousticEngine, &'static PerformanceClip, Speech)> {
+    let fitter = fitter()?;
+    let (readout, _) = fitter.fit(|c| c.set != "facegood").expect("fit on grid");
+    let engine = AcousticEngine::with_readout(AcousticSettings::default(), readout).unwrap();
+    let clip = dev_set()?
         .clips
-        .into_iter()
+        .iter()
         .find(|c| c.set == "facegood")
-        .expect("the excerpt has a facegood clip");
-    let speech = audio::load(&clip.audio).expect("the cut's audio decodes");
-    Some((clip, speech))
+        .expect("the dev set has facegood clips");
+    let speech = audio::load(&clip.audio).expect("the clip decodes");
+    Some((engine, clip, speech))
+}
+
+fn score(engine: &AcousticEngine, clip: &PerformanceClip, samples: Vec<f32>) -> LipSync {
+    let speech = Speech::from_samples_16k(samples).unwrap();
+    clip.score(&clip.predict(engine, &speech).unwrap())
 }
 
 /// Jaw r of `degraded` at most `drop` below that of `clean`, and its lag within `lag_ms`.
@@ -163,15 +147,13 @@ fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
 
 #[test]
 fn a_quiet_recording_animates_as_a_loud_one() {
-    let Some((clip, speech)) = facegood() else {
+    let Some((engine, clip, speech)) = unseen() else {
         return;
     };
     // 30 dB down: the readout sees levels relative to the speaker's, not to full scale.
     let quiet: Vec<f32> = speech.samples().iter().map(|v| v * 0.0316).collect();
-    let (loud, quiet) = (
-        score(&clip, &speech),
-        score(&clip, &Speech::from_samples_16k(quiet).unwrap()),
-    );
+    let loud = score(&engine, clip, speech.samples().to_vec());
+    let quiet = score(&engine, clip, quiet);
     assert!(
         (loud.jaw_r - quiet.jaw_r).abs() < 0.01 && quiet.lag_ms.abs() <= 20,
         "jaw r {} at full level, {} 30 dB down (lag {} ms)",
@@ -183,11 +165,12 @@ fn a_quiet_recording_animates_as_a_loud_one() {
 
 #[test]
 fn room_noise_under_the_speech_keeps_the_jaw_and_lips_on_it() {
-    let Some((clip, speech)) = facegood() else {
+    let Some((engine, clip, speech)) = unseen() else {
         return;
     };
-    let clean = score(&clip, &speech);
-    // White noise 20 dB below the speech's RMS level: a quiet room, a cheap microphone.
+    let clean = score(&engine, clip, speech.samples().to_vec());
+    // Uniform white noise 20 dB below the speech's RMS level (not the fit's Gaussian noise, nor its
+    // speech level): a quiet room, a cheap microphone.
     let samples = speech.samples();
     let rms = (samples.iter().map(|v| v * v).sum::<f32>() / samples.len() as f32).sqrt();
     let mut next = xorshift(0x2545_f491_4f6c_dd1d);
@@ -199,11 +182,9 @@ fn room_noise_under_the_speech_keeps_the_jaw_and_lips_on_it() {
             v + uniform * 12f32.sqrt() * 0.1 * rms
         })
         .collect();
-    let noisy = score(&clip, &Speech::from_samples_16k(noisy).unwrap());
-    assert_jaw_holds(&clean, &noisy, 0.1, 20, "with noise 20 dB down");
-    // The formants the readout reads blur in noise. Measured when the readout was fitted (on noisy
-    // and reverberant copies too): rounding r 0.534 clean, 0.432 here; the engine before it read
-    // formants 0.532 and 0.476; a readout with formants fitted on clean speech alone 0.532 and 0.212.
+    let noisy = score(&engine, clip, noisy);
+    // Measured: jaw r 0.824 clean, 0.823 here; rounding r 0.270 and 0.165.
+    assert_jaw_holds(&clean, &noisy, 0.05, 20, "with noise 20 dB down");
     assert!(
         noisy.rounding_r > clean.rounding_r - 0.15,
         "rounding r {} clean, {} with noise 20 dB down",
@@ -214,14 +195,14 @@ fn room_noise_under_the_speech_keeps_the_jaw_and_lips_on_it() {
 
 #[test]
 fn a_reverberant_room_keeps_the_jaw_on_the_speech() {
-    let Some((clip, speech)) = facegood() else {
+    let Some((engine, clip, speech)) = unseen() else {
         return;
     };
-    let clean = score(&clip, &speech);
-    // A room whose sound decays 60 dB in 0.7 s (a bare office): the direct sound, then from 5 ms on a
-    // tail of velvet noise (a random-sign impulse every 0.5 ms on average, each at its own place in
-    // its slot), as loud in all as the direct sound. Reverberation fills the pauses and smears the
-    // formants into the next sound.
+    let clean = score(&engine, clip, speech.samples().to_vec());
+    // A room whose sound decays 60 dB in 0.7 s (a bare office), of another model than the fit's
+    // rooms: the direct sound, then from 5 ms on a tail of velvet noise (a random-sign impulse every
+    // 0.5 ms on average, each at its own place in its slot), as loud in all as the direct sound.
+    // Reverberation fills the pauses and smears the formants into the next sound.
     let (rate, rt60) = (16_000.0f32, 0.7f32);
     let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
     let slot = 8;
@@ -247,9 +228,7 @@ fn a_reverberant_room_keeps_the_jaw_on_the_speech() {
     }
     let peak = wet.iter().fold(0f32, |m, v| m.max(v.abs()));
     let wet: Vec<f32> = wet.iter().map(|v| v * 0.9 / peak).collect();
-    let reverberant = score(&clip, &Speech::from_samples_16k(wet).unwrap());
-    // Measured when the readout was fitted (on reverberant copies too, of another room model): jaw r
-    // 0.837 clean, 0.736 here, lag -30 ms (the tail holds the mouth open); the readout fitted on clean
-    // and noisy copies alone gave 0.655 and -50 ms.
-    assert_jaw_holds(&clean, &reverberant, 0.12, 40, "in a 0.7 s room");
+    let reverberant = score(&engine, clip, wet);
+    // Measured: jaw r 0.824 clean, 0.688 here, lag -30 ms (the tail holds the mouth open).
+    assert_jaw_holds(&clean, &reverberant, 0.15, 40, "in a 0.7 s room");
 }

@@ -71,8 +71,8 @@ fn acoustic_stream_keeps_to_its_lookahead() {
     let engine = AcousticEngine::default();
     let mut stream = engine.stream(EmotionTrack::from(Emotion::Neutral)).unwrap();
     let lookahead = (stream.lookahead_s() * 16_000.0).ceil() as usize;
-    // The articulation model reads 6 frames (100 ms, 1600 samples) ahead; the analysis window of the
-    // last of them reaches half its 512 samples further.
+    // The closure test reads 6 frames (100 ms, 1600 samples) ahead, the readout 2; the analysis
+    // window of the last of them reaches half its 512 samples further.
     assert!(
         lookahead.abs_diff(1600 + 256) <= 1,
         "six frames plus half a 512-sample window: {lookahead}"

@@ -8,6 +8,7 @@ pub mod convert;
 pub mod dataset;
 pub mod eval;
 pub mod export;
+pub mod fit_acoustic;
 pub mod inspect;
 pub mod live;
 pub mod post;

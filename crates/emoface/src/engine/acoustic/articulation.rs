@@ -1,22 +1,20 @@
 //! From acoustic features to articulation: causal trackers turn each frame's features into
-//! speaker-normalised [`Cues`]; the learned [`model`](super::model) reads jaw opening and lip rounding
+//! speaker-normalised [`Cues`]; the learned [`readout`](super::readout) reads jaw opening and lip rounding
 //! from a window of them, and [`Articulation::new`] adds closure, spreading, frication and accent.
 //!
 //! Every tracker here is causal (it sees only the present and past frames), so the same code runs
 //! offline and on a live stream and gives the same numbers.
 
-use super::features::{FrameFeatures, SPECTRAL_BANDS};
-use super::model::Shape;
+use super::features::FrameFeatures;
+use super::readout::Shape;
 
-/// What one frame tells, relative to the speaker and the room. The levels, the spectral bands and the
-/// formants are the learned model's inputs; activity is too, averaged over spans; the rest drive the
-/// parts of the mouth the model does not.
+/// What one frame tells, relative to the speaker and the room. The speech level, voicing and F1 are
+/// the learned readout's inputs; activity is too, averaged over spans; the rest drive the parts of
+/// the mouth the readout does not.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Cues {
     /// Speech-band (300-4000 Hz) level against the speaker's level, dB, floored at -50.
     pub speech_rel: f32,
-    /// The mel-spaced spectral bands against the speaker's level, dB, floored at -60.
-    pub spectral_rel: [f32; SPECTRAL_BANDS],
     /// Speech is present, 0 to 1: the speech level within about 30 dB of the speaker's.
     pub activity: f32,
     /// Lip spreading (i, e): F2 high against the speaker's mean F2, in voiced frames.
@@ -31,10 +29,9 @@ pub struct Cues {
     pub accent: f32,
     /// How surely the frame is voiced speech, 0 to 1.
     pub voiced: f32,
-    /// F1 against the speaker's mean F1, as a natural log, times `voiced` (0 where no formant was found).
+    /// F1 against the speaker's mean F1, as a natural log, times `voiced` (0 where no formant was
+    /// found): high for open vowels, low for close ones.
     pub f1_rel: f32,
-    /// F2 against the speaker's mean F2 likewise: low for rounded and back vowels, high for spread ones.
-    pub f2_rel: f32,
 }
 
 /// The mouth's state in one frame, each part from 0 to 1.
@@ -64,11 +61,12 @@ const REST_CLOSE: f32 = 0.15;
 /// How much frication closes the jaw the model opened: a loud /s/ is as loud as a vowel, but the teeth
 /// come together for it. Half, because more lowered jaw r on the real performances (0.836 -> 0.832).
 const FRICATIVE_SHUT: f32 = 0.5;
-/// How much a spread vowel (high F2: i, e) takes from the model's rounding. Half: on the real
-/// performances rounding r was 0.466 (Mandarin) and 0.304 (English) without this, 0.462 and 0.313 at a
-/// quarter, 0.456 and 0.320 at a half (Mandarin's /y/ is rounded and spread at once), but below a half
-/// a sustained /i/ purses the lips 0.7 times as much as an /u/.
-const SPREAD_UNROUNDS: f32 = 0.5;
+/// How much a spread vowel (high F2: i, e) takes from the readout's rounding, which reads no F2
+/// (F2 followed the rounding of a set left out of the fit worse than F1 and the level do). At 0.65 a
+/// sustained /i/ purses the lips about half as much as an /u/; held out (each set fitted without
+/// it), rounding r was 0.322 and 0.332, against 0.325 and 0.328 at a half and 0.318 and 0.334 at
+/// 0.8. Mandarin's /y/ is rounded and spread at once, so spreading never unrounds wholly.
+const SPREAD_UNROUNDS: f32 = 0.65;
 
 impl Articulation {
     /// The articulation of a frame from the model's shape, the frame's cues, and `around`: how surely
@@ -145,9 +143,8 @@ const LEVEL_ABOVE_FLOOR_DB: f32 = 12.0;
 /// Relative speech level at which activity is one half, and its width (dB for a factor e).
 const ACTIVE_REL_DB: f32 = -30.0;
 const ACTIVE_WIDTH_DB: f32 = 1.5;
-/// Floors of the relative levels: quieter than this is silence, however quiet.
+/// Floor of the relative speech level: quieter than this is silence, however quiet.
 const SPEECH_REL_FLOOR_DB: f32 = -50.0;
-const SPECTRAL_REL_FLOOR_DB: f32 = -60.0;
 
 impl Tracker {
     /// The cues of one frame; updates the running statistics.
@@ -166,9 +163,6 @@ impl Tracker {
         }
         let level = self.level_db.unwrap_or(DEFAULT_LEVEL_DB);
         let speech_rel = (f.speech_db - level).max(SPEECH_REL_FLOOR_DB);
-        let spectral_rel = f
-            .spectral_db
-            .map(|b| (b - level).max(SPECTRAL_REL_FLOOR_DB));
         let activity = 1.0 / (1.0 + (-(speech_rel - ACTIVE_REL_DB) / ACTIVE_WIDTH_DB).exp());
 
         let (low, son, mid, high) = (
@@ -184,14 +178,14 @@ impl Tracker {
             smoothstep((10.0 * (low / (son + 1e-12)).log10() - 14.0) / 10.0) * f.voicing * activity;
 
         let voiced = smoothstep((f.voicing - 0.45) / 0.3) * activity;
-        let (mut spread, mut f1_rel, mut f2_rel) = (0.0, 0.0, 0.0);
+        let (mut spread, mut f1_rel) = (0.0, 0.0);
         if voiced > 0.0 && f.f1_hz > 0.0 && f.f2_hz > 0.0 {
             // The references adapt over seconds, to the speaker rather than to the current vowel.
             self.f1_ref += 0.005 * voiced * (f.f1_hz - self.f1_ref);
             self.f2_ref += 0.005 * voiced * (f.f2_hz - self.f2_ref);
             let (f1, f2) = (f.f1_hz / self.f1_ref, f.f2_hz / self.f2_ref);
             spread = smoothstep((f2 - 1.1) / 0.35) * voiced;
-            (f1_rel, f2_rel) = (f1.ln() * voiced, f2.ln() * voiced);
+            f1_rel = f1.ln() * voiced;
         }
 
         self.speech_slow += 0.12 * (speech_rel - self.speech_slow);
@@ -205,7 +199,6 @@ impl Tracker {
 
         Cues {
             speech_rel,
-            spectral_rel,
             activity,
             spread,
             fricative,
@@ -214,7 +207,6 @@ impl Tracker {
             accent: accent.clamp(0.0, 1.0),
             voiced,
             f1_rel,
-            f2_rel,
         }
     }
 }

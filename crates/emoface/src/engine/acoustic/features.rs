@@ -25,10 +25,6 @@ const F0_MAX: f32 = 400.0;
 /// The speech band whose level stands for loudness: vowel formants without the voicing bar below
 /// or the frication above (300-4000 Hz).
 const BAND_SPEECH: (f32, f32) = (300.0, 4000.0);
-/// Spectral bands of the articulation model: this many, equally spaced on the mel scale over
-/// 60-8000 Hz, so that each covers a similar stretch of what the ear (and the vocal tract) resolves.
-pub const SPECTRAL_BANDS: usize = 6;
-const SPECTRAL_RANGE: (f32, f32) = (60.0, 8000.0);
 
 /// Band edges in Hz: nasal murmur and voicing, vowel formants, palatal frication, alveolar frication.
 const BAND_LOW: (f32, f32) = (60.0, 400.0);
@@ -51,8 +47,6 @@ pub struct FrameFeatures {
     pub high_db: f32,
     /// 300-4000 Hz: the speech level.
     pub speech_db: f32,
-    /// The [`SPECTRAL_BANDS`] mel-spaced bands, low to high.
-    pub spectral_db: [f32; SPECTRAL_BANDS],
     /// Normalised autocorrelation peak in the pitch range, 0 (noise) to 1 (periodic).
     pub voicing: f32,
     /// Fundamental frequency in Hz at the autocorrelation peak.
@@ -61,20 +55,6 @@ pub struct FrameFeatures {
     pub f1_hz: f32,
     /// Second formant in Hz, 0 when none was found.
     pub f2_hz: f32,
-}
-
-fn hz_to_mel(hz: f32) -> f32 {
-    2595.0 * (1.0 + hz / 700.0).log10()
-}
-
-fn mel_to_hz(mel: f32) -> f32 {
-    700.0 * (10f32.powf(mel / 2595.0) - 1.0)
-}
-
-/// Edges of the [`SPECTRAL_BANDS`] bands in Hz.
-fn spectral_edges() -> [f32; SPECTRAL_BANDS + 1] {
-    let (lo, hi) = (hz_to_mel(SPECTRAL_RANGE.0), hz_to_mel(SPECTRAL_RANGE.1));
-    std::array::from_fn(|i| mel_to_hz(lo + (hi - lo) * i as f32 / SPECTRAL_BANDS as f32))
 }
 
 /// Sample index at the centre of animation frame `t`.
@@ -91,7 +71,6 @@ pub struct Analyser {
     /// Autocorrelation of the window itself, to undo its taper (Boersma 1993).
     window_acf: Vec<f32>,
     power_norm: f32,
-    spectral_edges: [f32; SPECTRAL_BANDS + 1],
     frame: Vec<f32>,
     spectrum: Vec<Complex<f32>>,
     acf: Vec<f32>,
@@ -137,7 +116,6 @@ impl Analyser {
             window_acf: Vec::new(),
             // One-sided spectrum to mean-square power, corrected for the window's energy.
             power_norm: 2.0 / (FFT_LEN as f32 * window_power),
-            spectral_edges: spectral_edges(),
             window,
         };
         this.frame.fill(0.0);
@@ -182,9 +160,6 @@ impl Analyser {
             mid_db: band(BAND_MID),
             high_db: band(BAND_HIGH),
             speech_db: band(BAND_SPEECH),
-            spectral_db: std::array::from_fn(|i| {
-                band((self.spectral_edges[i], self.spectral_edges[i + 1]))
-            }),
             ..FrameFeatures::default()
         };
         let (voicing, f0_hz) = self.pitch();

@@ -7,11 +7,11 @@
 //! 2. [`articulation`]: causal trackers of the noise floor, the speaker's level and mean formants turn
 //!    those into speaker-normalised cues: levels and formants relative to the speaker's, voicing,
 //!    speech activity, frication, nasality, spreading, accent.
-//! 3. [`model`]: a linear readout, fitted on real performances (an artist's animation of Mandarin
-//!    speech, video-tracked English speakers), reads jaw opening and lip rounding from the cues of
-//!    the frames around each frame (150 ms before to 100 ms after, whether speech comes within 100 ms
-//!    and how much was heard in the 500 ms before). Closure, spreading and frication are added from the
-//!    frame's cues.
+//! 3. [`readout`]: a linear readout, fitted on real performances (an artist's animation of Mandarin
+//!    speech, video-tracked English speakers), reads jaw opening and lip rounding from the level,
+//!    voicing and F1 of the frames around each frame (150 ms before to 33 ms after) and whether
+//!    speech was heard in spans reaching 500 ms back and 33 ms ahead. Closure, spreading and
+//!    frication are added from the frame's cues.
 //! 4. [`expression`]: articulation maps to about 40 mouth controls; each emotion adds an expression over
 //!    the whole face that leaves the lips free to articulate, and scales articulation (angry speech is
 //!    wider, sad speech smaller), blended by the emotion track's per-frame weights. Every value is
@@ -25,7 +25,7 @@
 pub mod articulation;
 pub mod expression;
 pub mod features;
-pub mod model;
+pub mod readout;
 
 use std::collections::VecDeque;
 
@@ -39,7 +39,7 @@ use super::{Engine, EngineError, EngineStream, Progress};
 use articulation::{Articulation, Cues, Dynamics, Tracker};
 use expression::FaceMap;
 use features::{Analyser, WINDOW, frame_centre};
-use model::ArticulationModel;
+use readout::ArticulationModel;
 
 /// User settings of the weights-free engine.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -62,15 +62,33 @@ impl Default for AcousticSettings {
 }
 
 /// The weights-free engine.
-#[derive(Default)]
 pub struct AcousticEngine {
     settings: AcousticSettings,
     face: FaceMap,
+    readout: ArticulationModel,
+}
+
+impl Default for AcousticEngine {
+    fn default() -> Self {
+        Self {
+            settings: AcousticSettings::default(),
+            face: FaceMap::new(),
+            readout: ArticulationModel::builtin().clone(),
+        }
+    }
 }
 
 impl AcousticEngine {
-    /// An engine with the given settings.
+    /// An engine with the given settings and the shipped readout.
     pub fn new(settings: AcousticSettings) -> Result<Self, EngineError> {
+        Self::with_readout(settings, ArticulationModel::builtin().clone())
+    }
+
+    /// An engine with the given settings and a readout of one's own (`emoface fit-acoustic`).
+    pub fn with_readout(
+        settings: AcousticSettings,
+        readout: ArticulationModel,
+    ) -> Result<Self, EngineError> {
         if !(settings.mouth_gain.is_finite() && (0.0..=3.0).contains(&settings.mouth_gain)) {
             return Err(EngineError::Settings(format!(
                 "mouth_gain {} must be within 0..3",
@@ -86,6 +104,7 @@ impl AcousticEngine {
         Ok(Self {
             settings,
             face: FaceMap::new(),
+            readout,
         })
     }
 
@@ -93,10 +112,15 @@ impl AcousticEngine {
     pub fn settings(&self) -> &AcousticSettings {
         &self.settings
     }
+
+    /// The readout it reads jaw opening and lip rounding with.
+    pub fn readout(&self) -> &ArticulationModel {
+        &self.readout
+    }
 }
 
-/// The cues of every frame of a clip, as the engine's stream computes them: what the articulation
-/// model is fitted on (`examples/articulation_inputs.rs`).
+/// The cues of every frame of a clip, as the engine's stream computes them: what a readout is fitted
+/// on ([`readout::InputLayout::clip_inputs`]).
 pub fn clip_cues(speech: &Speech) -> Vec<Cues> {
     let mut analyser = Analyser::new();
     let mut tracker = Tracker::default();
@@ -153,14 +177,13 @@ impl Engine for AcousticEngine {
 /// The weights-free engine on a live stream: 16 kHz samples in, frames out as soon as they are final.
 ///
 /// Frame `t` is final once the analysis window of frame `t + lead_frames + L` has been heard, where
-/// `L` is what the model and the closure test read ahead (6 frames, 100 ms): the look-ahead is
+/// `L` is what the readout and the closure test read ahead (6 frames, 100 ms): the look-ahead is
 /// `lead_frames + L` frames plus half a window (16 ms), and at most one frame more while a frame's
 /// samples arrive. The output equals
 /// [`AcousticEngine::animate`] on the whole clip, bit for bit, however the audio is cut into chunks.
 pub struct AcousticStream<'a> {
     engine: &'a AcousticEngine,
     emotion: EmotionTrack,
-    model: &'static ArticulationModel,
     analyser: Analyser,
     tracker: Tracker,
     dynamics: Dynamics,
@@ -181,7 +204,6 @@ impl<'a> AcousticStream<'a> {
         Self {
             engine,
             emotion,
-            model: ArticulationModel::builtin(),
             analyser: Analyser::new(),
             tracker: Tracker::default(),
             dynamics: Dynamics::default(),
@@ -213,17 +235,26 @@ impl<'a> AcousticStream<'a> {
         }
     }
 
-    /// Frames the output reaches ahead of the frame it emits: the model's look-ahead, or the closure
-    /// test's if longer, after the lead.
+    /// Frames the output reaches ahead of the frame it emits: the readout's look-ahead, or the
+    /// closure test's if longer, after the lead.
     fn reach(&self) -> usize {
-        let ahead = self.model.layout().lookahead().max(CLOSURE_FRAMES as usize);
+        let ahead = self
+            .engine
+            .readout
+            .layout()
+            .lookahead()
+            .max(CLOSURE_FRAMES as usize);
         self.engine.settings.lead_frames + ahead
     }
 
-    /// Frames before the frame it reads that an output needs: the model's history, or the closure
-    /// test's if longer.
+    /// Frames before the frame it reads that an output needs: the readout's history, or the
+    /// closure test's if longer.
     fn history(&self) -> usize {
-        self.model.layout().history().max(CLOSURE_FRAMES as usize)
+        self.engine
+            .readout
+            .layout()
+            .history()
+            .max(CLOSURE_FRAMES as usize)
     }
 
     /// Emit the next frame; its cues and those around it are analysed, and frames past `last` (the
@@ -233,8 +264,9 @@ impl<'a> AcousticStream<'a> {
         let k = (t + self.engine.settings.lead_frames).min(last);
         let (cues, from) = (&self.cues, self.cues_from);
         let cue = |j: i64| &cues[j.clamp(0, last as i64) as usize - from];
-        self.model.layout().inputs(k as i64, cue, &mut self.inputs);
-        let shape = self.model.shape(&self.inputs);
+        let readout = &self.engine.readout;
+        readout.layout().inputs(k as i64, cue, &mut self.inputs);
+        let shape = readout.shape(&self.inputs);
         let around = speech_around(k as i64, &cue);
         let articulation = self
             .dynamics
@@ -289,7 +321,7 @@ impl EngineStream for AcousticStream<'_> {
         }
         let mut out = Vec::new();
         while self.emitted < frames {
-            // Near the end, the frames the model reads ahead do not exist: the last one stands in.
+            // Near the end, the frames the readout reads ahead do not exist: the last one stands in.
             out.push(self.emit(frames - 1));
         }
         Ok(out)
