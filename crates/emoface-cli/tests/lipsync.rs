@@ -370,6 +370,35 @@ fn fit_acoustic_writes_a_readout_that_animate_and_eval_run() {
 }
 
 #[test]
+fn fit_acoustic_says_when_there_is_nothing_to_leave_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = std::fs::read_to_string(lipsync_fixture("MANIFEST.csv")).unwrap();
+    let mut lines = manifest.lines();
+    let (header, artist) = (lines.next().unwrap(), lines.next().unwrap());
+    let one = dir.path().join("one.csv");
+    std::fs::write(&one, format!("{header}\n{artist}\n")).unwrap();
+    std::fs::create_dir_all(dir.path().join("artist")).unwrap();
+    for ext in ["wav", "csv"] {
+        let name = format!("artist/sentence_de.{ext}");
+        std::fs::copy(lipsync_fixture(&name), dir.path().join(&name)).unwrap();
+    }
+    let readout = dir.path().join("r.json");
+    let out = emoface(&[
+        "fit-acoustic",
+        "--data",
+        path_str(&one),
+        "-o",
+        path_str(&readout),
+        "--held-out",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.starts_with("fitted on 1 clip ("), "{text}");
+    assert!(text.contains("held out: nothing to leave out"), "{text}");
+    assert!(readout.exists());
+}
+
+#[test]
 fn fit_acoustic_refuses_bad_options_and_data_and_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let manifest = lipsync_fixture("MANIFEST.csv");

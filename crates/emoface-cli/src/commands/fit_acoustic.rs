@@ -120,14 +120,21 @@ pub fn fit_acoustic(args: FitAcousticArgs) -> Result<()> {
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
-        "fitted on {} clips ({} frames at 60 fps, each also in {} degraded copies); wrote {}",
+        "fitted on {} clip{} ({} frames at 60 fps, each also in {} degraded copies); wrote {}",
         data.clips.len(),
+        if data.clips.len() == 1 { "" } else { "s" },
         file.frames,
         file.options.copies().len(),
         args.out.display()
     )?;
     if !file.held_out.is_empty() {
         write_held_out(&mut out, &file.held_out)?;
+    } else if args.held_out {
+        writeln!(
+            out,
+            "held out: nothing to leave out (the data has one set, and no set whose speaker column \
+             names two speakers or more)"
+        )?;
     }
     out.flush()?;
     Ok(())
