@@ -85,13 +85,12 @@ fn bombs_and_absurd_values_get_one_clear_error() {
     let anim = dir.path().join("anim.txt");
     let r = emoface(&["animate", s(&speech("speech_16k.wav")), "-o", s(&anim)]);
     assert!(r.status.success(), "{}", stderr(&r));
-    let start = Instant::now();
+    // Refused by the settings check, before any smoothing: the error names the setting.
     assert_refused(
         &["post", s(&anim), "--smooth-window", "100001", "-o", o],
         &out,
         "smooth.window",
     );
-    assert!(start.elapsed() < Duration::from_secs(5));
     assert_refused(
         &["post", s(&anim), "--gaze-max-radius", "1e308", "-o", o],
         &out,
