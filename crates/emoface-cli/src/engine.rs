@@ -134,7 +134,8 @@ pub fn load(path: &Path) -> Result<Weights> {
 #[derive(Args)]
 pub struct ModelArgs {
     /// EmoFace checkpoint (.pth from the reference code, or .safetensors from `emoface convert`):
-    /// runs the neural network instead of the weights-free engine.
+    /// runs the neural network instead of the weights-free engine. A .json file is a readout of the
+    /// weights-free engine (from `emoface fit-acoustic`), which then runs with it.
     #[arg(long, value_name = "MODEL")]
     model: Option<PathBuf>,
     /// Run the whole clip in one pass however long it is (default: whole clip up to 60 s, windows

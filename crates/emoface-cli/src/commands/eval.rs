@@ -21,8 +21,9 @@ const ACOUSTIC: &str = "acoustic";
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// Model to evaluate: an EmoFace checkpoint (.pth or .safetensors), or `acoustic` for the
-    /// weights-free engine (the default). Repeat to compare models side by side.
+    /// Model to evaluate: an EmoFace checkpoint (.pth or .safetensors), a readout of the
+    /// weights-free engine (.json, from `emoface fit-acoustic`), or `acoustic` for the weights-free
+    /// engine as shipped (the default). Repeat to compare models side by side.
     #[arg(long, value_name = "MODEL")]
     model: Vec<PathBuf>,
     /// A dataset of the 174 controls: folder (WAV/ + VALID_CTR/) or manifest (.csv with audio,
