@@ -267,19 +267,24 @@ fn eval_measures_telephone_audio_without_the_envelope() {
     assert!(model["clips"][0]["jaw_r"].is_f64(), "{model}");
 }
 
+/// The arguments of `emoface fit-acoustic --data DATA -o OUT`, then `extra`.
+fn fit_args<'a>(data: &'a Path, out: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "fit-acoustic",
+        "--data",
+        path_str(data),
+        "-o",
+        path_str(out),
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
 /// `emoface fit-acoustic` on the synthetic performance data (two sets of one clip each), into `dir`.
 fn fit_readout(dir: &Path, extra: &[&str]) -> (PathBuf, std::process::Output) {
     let readout = dir.join("readout.json");
     let manifest = lipsync_fixture("MANIFEST.csv");
-    let mut args = vec![
-        "fit-acoustic",
-        "--data",
-        path_str(&manifest),
-        "-o",
-        path_str(&readout),
-    ];
-    args.extend_from_slice(extra);
-    let out = emoface(&args);
+    let out = emoface(&fit_args(&manifest, &readout, extra));
     (readout, out)
 }
 
@@ -383,14 +388,7 @@ fn fit_acoustic_says_when_there_is_nothing_to_leave_out() {
         std::fs::copy(lipsync_fixture(&name), dir.path().join(&name)).unwrap();
     }
     let readout = dir.path().join("r.json");
-    let out = emoface(&[
-        "fit-acoustic",
-        "--data",
-        path_str(&one),
-        "-o",
-        path_str(&readout),
-        "--held-out",
-    ]);
+    let out = emoface(&fit_args(&one, &readout, &["--held-out"]));
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
     assert!(text.starts_with("fitted on 1 clip ("), "{text}");
@@ -404,15 +402,7 @@ fn fit_acoustic_refuses_bad_options_and_data_and_writes_nothing() {
     let manifest = lipsync_fixture("MANIFEST.csv");
     let readout = dir.path().join("readout.json");
     let fit = |data: &Path, out: &Path, extra: &[&str], says: &str| {
-        let mut args = vec![
-            "fit-acoustic",
-            "--data",
-            path_str(data),
-            "-o",
-            path_str(out),
-        ];
-        args.extend_from_slice(extra);
-        refused(&args, says);
+        refused(&fit_args(data, out, extra), says);
         assert!(!out.exists(), "{extra:?} left a readout");
     };
     fit(
