@@ -54,11 +54,15 @@ impl Degradation {
 /// The speech level of `samples`: the RMS of the louder half of them (those whose magnitude is
 /// above the median), so that pauses do not lower it.
 pub fn speech_level(samples: &[f32]) -> f64 {
-    let louder = louder_half(samples);
+    level_over(samples, &louder_half(samples))
+}
+
+/// The RMS of the samples that `over` marks.
+fn level_over(samples: &[f32], over: &[bool]) -> f64 {
     rms(samples
         .iter()
-        .zip(&louder)
-        .filter(|(_, l)| **l)
+        .zip(over)
+        .filter(|(_, o)| **o)
         .map(|(v, _)| *v))
 }
 
@@ -120,15 +124,11 @@ pub fn room_response(rt60_s: f64, rng: &mut impl Rng) -> Vec<f32> {
 pub fn in_room(samples: &[f32], rt60_s: f64, rng: &mut impl Rng) -> Vec<f32> {
     let wet = convolve(samples, &room_response(rt60_s, rng));
     let louder = louder_half(samples);
-    let wet_level = rms(wet
-        .iter()
-        .zip(&louder)
-        .filter(|(_, l)| **l)
-        .map(|(v, _)| *v));
+    let wet_level = level_over(&wet, &louder);
     if wet_level == 0.0 {
         return wet;
     }
-    let gain = (speech_level(samples) / wet_level) as f32;
+    let gain = (level_over(samples, &louder) / wet_level) as f32;
     wet.into_iter().map(|v| v * gain).collect()
 }
 
